@@ -1,0 +1,50 @@
+"""electroloc: electric-sense perception for underwater robots.
+
+The public API, kept small and stable (see the README):
+
+* :func:`load_sensor` -- a sensor model by plugin name, with ``channels``,
+  ``measure(d, alpha, params)`` and ``jacobian(d, alpha, params)``;
+* :func:`sensor_names` -- the installed sensor plugins;
+* :class:`SensorModel` -- the base class a sensor plugin subclasses;
+* :func:`load_scenario` -- a scenario YAML file as a frozen dataclass;
+* :func:`simulate` -- the true trajectory and every sensor's measurements;
+* :class:`ElectrolocError` and its subclasses.
+
+Heavy modules (pandas, sympy, matplotlib) are imported only when used.
+"""
+
+from __future__ import annotations
+
+from .errors import DomainError, ElectrolocError, OutputError, ParameterError, PluginError, ScenarioError
+from .plugins import load_sensor, sensor_names
+from .sensor import PARAMETERS, SensorModel
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "PARAMETERS",
+    "DomainError",
+    "ElectrolocError",
+    "OutputError",
+    "ParameterError",
+    "PluginError",
+    "ScenarioError",
+    "SensorModel",
+    "load_scenario",
+    "load_sensor",
+    "sensor_names",
+    "simulate",
+]
+
+
+def __getattr__(name: str):
+    # Lazy so that `import electroloc` (and plugin discovery) stays cheap.
+    if name == "load_scenario":
+        from .scenario import load_scenario
+
+        return load_scenario
+    if name == "simulate":
+        from .simulate import simulate
+
+        return simulate
+    raise AttributeError(f"module 'electroloc' has no attribute {name!r}")

@@ -1,0 +1,1 @@
+"""Observer (filter) implementations, registered in the electroloc.observers entry-point group."""
