@@ -503,6 +503,9 @@ def _build(file: str, base: Path, data: Mapping) -> Scenario:
     observer_models = []
     for i, entry in enumerate(observers_raw):
         r = _Reader(file, entry, f"observers[{i}]")
+        # Check the keys before reading 'sensor', so a misspelt 'sensr' gets
+        # a suggestion rather than "missing required key".
+        r.check_keys(OBSERVER_KEYS)
         observer_models.append(sensor_at(r.key("sensor"), r.raw("sensor")))
     models = {m.name: m for m in observer_models + extra_models}
     if not models:
