@@ -119,5 +119,37 @@ def simulate(scenarios, out: Path, force: bool) -> None:
     _progress(f"wrote {out}")
 
 
+@main.command()
+@scenario_args
+@out_option
+@click.option("--observer", "observers", multiple=True, metavar="NAME",
+              help="Run only this observer (repeatable); default: every observer each scenario declares.")
+@force_option
+def observe(scenarios, out: Path, observers, force: bool) -> None:
+    """Run the observers on simulated measurements: Table II and Figs. 8-11.
+
+    Simulates each SCENARIO, runs its observers (EKF with detection gating)
+    from each initial estimate, and writes OUT/<name>/estimates.csv (t,
+    observer, init, truth d and alpha, d_hat, alpha_hat, P_dd, P_da, P_aa,
+    active, diverged), OUT/<name>/estimates.png, OUT/table2.csv,
+    OUT/table2.md (beside the paper's values) and OUT/paths.png.
+    """
+    from .observe import check_observer_names, observe as run_observers
+    from .outputs import check_out_dir, staged_output, write_observations
+    from .simulate import simulate as run
+
+    check_out_dir(out, force)
+    loaded = load_scenarios(scenarios)
+    names = check_observer_names(loaded, observers)
+    results = []
+    for sc in loaded:
+        sim = run(sc)
+        _progress(f"simulated {sc.name}: {sc.n_steps + 1} samples")
+        results.append(run_observers(sim, names, progress=_progress))
+    with staged_output(out, force) as stage:
+        write_observations(results, stage)
+    _progress(f"wrote {out}")
+
+
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(main())

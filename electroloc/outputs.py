@@ -93,3 +93,57 @@ def write_simulations(simulations, folder: str | Path) -> list[Path]:
         written.append(plotting.save(plotting.path_figure(sim), sub / "path.png"))
     written.append(plotting.save(plotting.paths_figure(simulations), folder / "paths.png"))
     return written
+
+
+def write_observations(observations, folder: str | Path) -> list[Path]:
+    """Write ``observe``'s outputs for each observation into ``folder``.
+
+    Per scenario: ``<name>/estimates.csv`` and ``<name>/estimates.png``
+    (Figs. 9-11); for all of them ``table2.csv``, ``table2.md`` (beside the
+    paper's values) and ``paths.png`` (Fig. 8).
+    """
+    from . import plotting
+    from .observe import estimates_table, table2, table2_markdown
+
+    folder = Path(folder)
+    written = []
+    for obs in observations:
+        sub = folder / obs.scenario.name
+        written.append(write_csv(estimates_table(obs), sub / "estimates.csv"))
+        written.append(plotting.save(plotting.estimates_figure(obs), sub / "estimates.png"))
+    table = table2(observations)
+    written.append(write_csv(table, folder / "table2.csv"))
+    md = folder / "table2.md"
+    md.write_text(table2_markdown(table, observations), encoding="utf-8")
+    written.append(md)
+    written.append(plotting.save(plotting.paths_figure([o.simulation for o in observations]), folder / "paths.png"))
+    return written
+
+
+def write_observability(results, folder: str | Path) -> list[Path]:
+    """Write ``observability``'s outputs for each analysed scenario into ``folder``.
+
+    Per scenario: ``<name>/observability.csv`` (rank, singular values and
+    Fisher information at every sample), ``<name>/indistinguishable.csv``
+    (one row per pair) and ``<name>/observability.png``; for all of them,
+    ``observability_summary.csv``.
+
+    Parameters
+    ----------
+    results : sequence of electroloc.observability.ObservabilityResult
+    folder : path
+    """
+    import pandas as pd
+
+    from . import plotting
+
+    folder = Path(folder)
+    written = []
+    for result in results:
+        sub = folder / result.scenario.name
+        written.append(write_csv(result.table(), sub / "observability.csv"))
+        written.append(write_csv(result.pairs_table(), sub / "indistinguishable.csv"))
+        written.append(plotting.save(plotting.observability_figure(result), sub / "observability.png"))
+    summary = pd.concat([r.summary() for r in results], ignore_index=True)
+    written.append(write_csv(summary, folder / "observability_summary.csv"))
+    return written

@@ -196,12 +196,16 @@ class SensorModel:
     detection_channel : str
         The channel compared with its far-field value to detect the wall;
         defaults to the first channel.
+    angular_channels : tuple of str
+        Channels that are angles (rad); filters wrap their innovations into
+        ``(-pi, pi]``. None of the built-in (current) channels is.
     """
 
     name: ClassVar[str] = ""
     description: ClassVar[str] = ""
     channels: ClassVar[tuple[str, ...]] = ()
     detection_channel: ClassVar[str | None] = None
+    angular_channels: ClassVar[tuple[str, ...]] = ()
 
     # ----------------------------------------------------------------- plugin API
     def expressions(self, s: Symbols) -> Mapping[str, "sympy.Expr"]:
@@ -343,5 +347,135 @@ class SensorModel:
         p = check_params(params)
         return np.array([float(v) for v in self._free_fn(*p)], dtype=np.float64)
 
+    @cached_property
+    def _fused_exprs(self) -> list:
+        # Measurement and Jacobian in one list, so that one CSE pass shares
+        # their common subexpressions (the Jacobian reuses most of g).
+        jac = self.symbolic_jacobian
+        g = [self.symbolic[c] for c in self.channels]
+        return g + [jac[i, j] for i in range(len(self.channels)) for j in range(2)]
+
+    @cached_property
+    def _fused_fn(self) -> Any:
+        return self._compile(self._fused_exprs)
+
+    @cached_property
+    def _fused_scalar_fn(self) -> Any:
+        import sympy as sp
+
+        s = symbols()
+        # The math module on Python floats costs ~0.1 us an operation against
+        # ~0.7 us for numpy on a 1-element array: what makes N = 1 filters fast.
+        return sp.lambdify((*s.state, *s.parameters), self._fused_exprs, modules="math", cse=True)
+
+    @cached_property
+    def _margin_scalar_fn(self) -> Any:
+        import sympy as sp
+
+        s = symbols()
+        return sp.lambdify((*s.state, *s.parameters), self.domain_expression(s), modules="math")
+
+    def bind(self, params: Mapping[str, Any]) -> "BoundSensor":
+        """Fix the physical parameters once, for fast repeated evaluation.
+
+        Parameters
+        ----------
+        params : mapping
+            Physical parameters, validated here once (see :func:`check_params`).
+
+        Returns
+        -------
+        BoundSensor
+            Evaluates the same expressions as :meth:`measure` and
+            :meth:`jacobian` without per-call validation.
+        """
+        return BoundSensor(self, check_params(params))
+
     def __repr__(self) -> str:
         return f"<{type(self).__name__} {self.name!r} channels={self.channels}>"
+
+
+class BoundSensor:
+    """A :class:`SensorModel` with its parameters fixed: the filters' fast path.
+
+    No argument is validated: callers (the filters) pass float64 arrays of
+    one shape, or Python floats. Two compiled forms of the same CSE'd
+    expressions are kept: numpy for arrays (batches of runs) and ``math`` for
+    Python floats (a single run, where numpy's per-call overhead dominates).
+    Both evaluate identical expressions; they may differ in the last bit
+    where numpy's and the C library's transcendental functions differ.
+
+    Attributes
+    ----------
+    model : SensorModel
+        The plugin instance.
+    values : tuple of float
+        The parameter values in :data:`PARAMETER_KEYS` order.
+    channels : tuple of str
+        The model's channels.
+    angular : tuple of bool
+        Per channel, whether it is an angle (its innovation is wrapped).
+    """
+
+    def __init__(self, model: SensorModel, values: tuple[float, ...]):
+        self.model = model
+        self.values = tuple(float(v) for v in values)
+        self.channels = tuple(model.channels)
+        self.angular = tuple(c in model.angular_channels for c in model.channels)
+        self.params = dict(zip(PARAMETER_KEYS, self.values))
+        self._fn = model._fused_fn
+        self._scalar_fn = model._fused_scalar_fn
+        self._margin = model._margin_fn
+        self._margin_scalar = model._margin_scalar_fn
+
+    def fused(self, d: Any, alpha: Any) -> list:
+        """``[g_0..g_{m-1}, dg_0/dd, dg_0/dalpha, dg_1/dd, ...]`` (A, A/m, A/rad), unbroadcast.
+
+        Entries are arrays shaped like ``d`` or scalars (a constant entry);
+        this is the raw form the filters use, without any stacking cost.
+        """
+        return self._fn(d, alpha, *self.values)
+
+    def fused_scalar(self, d: float, alpha: float) -> list:
+        """:meth:`fused` for one state given as Python floats (``math`` functions)."""
+        return self._scalar_fn(d, alpha, *self.values)
+
+    def measure_and_jacobian(self, d: Any, alpha: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Every channel and its Jacobian, from one evaluation.
+
+        Parameters
+        ----------
+        d : array_like, m
+        alpha : array_like, rad
+
+        Returns
+        -------
+        g : ndarray, A
+            Shape ``broadcast(d, alpha).shape + (n_channels,)``.
+        jac : ndarray
+            Shape ``... + (n_channels, 2)``; column 0 in A/m, column 1 in A/rad.
+        """
+        d, alpha = np.broadcast_arrays(np.asarray(d, dtype=np.float64), np.asarray(alpha, dtype=np.float64))
+        m = len(self.channels)
+        out = SensorModel._stack(list(self._fn(d, alpha, *self.values)), d.shape)
+        return out[..., :m], out[..., m:].reshape(d.shape + (m, 2))
+
+    def measure(self, d: Any, alpha: Any) -> np.ndarray:
+        """Every channel (A), shape ``broadcast(d, alpha).shape + (n_channels,)``."""
+        return self.measure_and_jacobian(d, alpha)[0]
+
+    def jacobian(self, d: Any, alpha: Any) -> np.ndarray:
+        """The Jacobian, shape ``... + (n_channels, 2)`` (A/m, A/rad)."""
+        return self.measure_and_jacobian(d, alpha)[1]
+
+    def margin(self, d: Any, alpha: Any) -> Any:
+        """Clearance (m) inside the validity domain; arrays in, array out."""
+        return self._margin(d, alpha, *self.values)
+
+    def margin_scalar(self, d: float, alpha: float) -> float:
+        """:meth:`margin` for Python floats."""
+        return self._margin_scalar(d, alpha, *self.values)
+
+    def free_values(self) -> np.ndarray:
+        """Each channel's value far from the wall (A); see :meth:`SensorModel.free_values`."""
+        return self.model.free_values(self.params)

@@ -1,0 +1,143 @@
+"""Table II's measures: detection, convergence time and distance, what an estimate converged to.
+
+Every function takes time along axis 0 and works on one run (arrays of
+shape ``(T,)``) or a batch (``(T, N)``, one column per run) alike.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .observers.base import wrap_angle
+
+#: Labels of :func:`converged_to`.
+TRUE, MIRROR, NONE = "true", "mirror", "none"
+
+
+def detection_index(
+    measured: np.ndarray, free_value: float, threshold: float, mode: str, sigma: float = 0.0
+) -> np.ndarray:
+    """First sample at which the detection channel departs from its free value (Sec. III-B).
+
+    Parameters
+    ----------
+    measured : ndarray, A
+        The measured detection channel, shape ``(T,)`` or ``(T, N)``.
+    free_value : float, A
+        Its value with no wall in sight (``I_0``).
+    threshold : float
+        ``relative``: on ``|I - I_0| / |I_0|`` (dimensionless); ``sigma``: on
+        ``|I - I_0|`` in units of ``sigma``.
+    mode : {"relative", "sigma"}
+    sigma : float, A
+        The channel's noise standard deviation (``sigma`` mode).
+
+    Returns
+    -------
+    ndarray of int
+        Shape ``measured.shape[1:]``: the index of the first sample over the
+        threshold, or ``T`` where none is. Detection latches: the observer
+        runs from this sample to the end, whatever the later samples do.
+
+    Raises
+    ------
+    ValueError
+        ``mode`` is unknown, or ``relative`` with ``I_0 = 0``.
+    """
+    measured = np.asarray(measured, dtype=np.float64)
+    departure = np.abs(measured - free_value)
+    if mode == "relative":
+        if free_value == 0:
+            raise ValueError("a relative detection threshold needs a non-zero free value of the detection channel")
+        over = departure / abs(free_value) > threshold
+    elif mode == "sigma":
+        over = departure > threshold * sigma
+    else:
+        raise ValueError(f"unknown detection mode '{mode}'; expected relative or sigma")
+    T = measured.shape[0]
+    return np.where(over.any(axis=0), np.argmax(over, axis=0), T)
+
+
+def detection_time(t: np.ndarray, start: Any) -> np.ndarray:
+    """Time (s) of the detection sample ``start``; NaN where there was none (``start >= T``)."""
+    t = np.asarray(t, dtype=np.float64)
+    start = np.asarray(start)
+    return np.where(start < len(t), t[np.minimum(start, len(t) - 1)], np.nan)
+
+
+def in_tolerance(
+    d: np.ndarray, alpha: np.ndarray, d_hat: np.ndarray, alpha_hat: np.ndarray, tol_d: float, tol_alpha: float,
+    mirror: bool = False,
+) -> np.ndarray:
+    """Per sample: ``|d_hat - d| <= tol_d`` and ``|wrap(alpha_hat -+ alpha)| <= tol_alpha``.
+
+    ``mirror=True`` compares ``alpha_hat`` with ``-alpha``, the state O_fk,1
+    cannot tell from the truth when ``psi_dot = 0``. Arrays broadcast, so the
+    truth ``(T,)`` may be given with ``(T, N)`` estimates as ``d[:, None]``.
+    """
+    target = -np.asarray(alpha) if mirror else np.asarray(alpha)
+    return (np.abs(np.asarray(d_hat) - d) <= tol_d) & (np.abs(wrap_angle(np.asarray(alpha_hat) - target)) <= tol_alpha)
+
+
+def convergence_index(ok: np.ndarray, start: Any) -> np.ndarray:
+    """First sample from which ``ok`` holds until the end, counted from ``start`` on.
+
+    Parameters
+    ----------
+    ok : ndarray of bool, shape (T,) or (T, N)
+        Whether the estimate is within tolerance at each sample.
+    start : int or ndarray of int
+        Detection sample(s); samples before it never count.
+
+    Returns
+    -------
+    ndarray of int
+        Shape ``ok.shape[1:]``; ``T`` where ``ok`` does not hold at the last
+        sample (never converged).
+    """
+    ok = np.asarray(ok, dtype=bool)
+    T = ok.shape[0]
+    k = np.arange(T).reshape((T,) + (1,) * (ok.ndim - 1))
+    ok = ok & (k >= np.asarray(start))
+    # Index after the last failing sample: where the tail of successes begins.
+    failing = ~ok
+    last_fail = np.where(failing.any(axis=0), T - 1 - np.argmax(failing[::-1], axis=0), -1)
+    return np.where(ok[-1], last_fail + 1, T)
+
+
+def convergence_time(t: np.ndarray, start: Any, index: Any) -> np.ndarray:
+    """Seconds from detection (sample ``start``) to convergence (sample ``index``); NaN if never."""
+    t = np.asarray(t, dtype=np.float64)
+    index, start = np.asarray(index), np.asarray(start)
+    T = len(t)
+    valid = (index < T) & (start < T)
+    return np.where(valid, t[np.minimum(index, T - 1)] - t[np.minimum(start, T - 1)], np.nan)
+
+
+def convergence_distance(d: np.ndarray, index: Any) -> np.ndarray:
+    """The true ``d`` (m) at the convergence sample ``index``; NaN if never."""
+    d = np.asarray(d, dtype=np.float64)
+    index = np.asarray(index)
+    return np.where(index < len(d), d[np.minimum(index, len(d) - 1)], np.nan)
+
+
+def converged_to(ok_true_final: Any, ok_mirror_final: Any) -> np.ndarray:
+    """Classify where each run ends: ``true``, ``mirror`` or ``none``.
+
+    Parameters
+    ----------
+    ok_true_final : bool or ndarray of bool
+        At the last sample, the estimate is within tolerance of the truth
+        (and the run is active and healthy).
+    ok_mirror_final : bool or ndarray of bool
+        At the last sample, it is within tolerance of the mirror ``(d, -alpha)``.
+
+    Returns
+    -------
+    ndarray of str
+        ``true`` wins when both hold (``alpha`` near 0 is its own mirror).
+    """
+    t, m = np.asarray(ok_true_final, dtype=bool), np.asarray(ok_mirror_final, dtype=bool)
+    return np.where(t, TRUE, np.where(m, MIRROR, NONE))

@@ -1,0 +1,364 @@
+"""What every observer (filter) plugin shares: batched state, the filter protocol, the time loop.
+
+A filter estimates ``X = [d, alpha]`` (m, rad) for a batch of ``N``
+independent runs at once. The batch carries several initial estimates, or
+Monte Carlo realisations: run ``i`` of a batch follows exactly the
+arithmetic of a single run fed the same data, because every operation is
+elementwise across runs and no run ever reads another's numbers.
+
+The state of a batch is held as its five scalar components (``d``,
+``alpha``, ``P_dd``, ``P_da``, ``P_aa``), each an array of shape ``(N,)``.
+With the state only 2-dimensional, explicit 2x2 algebra on these components
+costs a handful of elementwise operations, where stacked ``(N, 2, 2)``
+matrix calls would cost microseconds each in numpy's dispatch. Storing the
+three distinct entries of ``P`` keeps it symmetric by construction.
+
+For ``N = 1`` the components are plain Python floats and the sensor is
+evaluated with ``math`` instead of numpy (:meth:`BoundSensor.fused_scalar`):
+the same code and expressions, about twenty times faster at that size. The
+two may differ in the last bit where numpy's and the C library's
+transcendental functions differ.
+
+:func:`run_filter` drives a filter over time: detection gating, domain
+health checks and divergence flagging live there, once for every filter.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any, Callable, ClassVar, Mapping
+
+import numpy as np
+
+from ..motion import StepInputs
+from ..sensor import BoundSensor
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle: Any) -> Any:
+    """Wrap angles (rad) into ``(-pi, pi]``; arrays or Python floats.
+
+    ``pi`` maps to ``pi`` and ``-pi`` to ``pi``, so the interval is half-open
+    the same way for every caller. Angles already inside are returned
+    unchanged, bit for bit (the modulo would round them).
+    """
+    if isinstance(angle, float):
+        return angle if -math.pi < angle <= math.pi else math.pi - (math.pi - angle) % TWO_PI
+    angle = np.asarray(angle, dtype=np.float64)
+    inside = (angle > -math.pi) & (angle <= math.pi)
+    return np.where(inside, angle, math.pi - (math.pi - angle) % TWO_PI)
+
+
+class FilterState:
+    """The estimates and covariances of a batch of runs at one time.
+
+    Attributes
+    ----------
+    d, alpha : ndarray (N,) or float
+        Estimated distance (m) and angle (rad, wrapped into ``(-pi, pi]``).
+    P_dd, P_da, P_aa : ndarray (N,) or float
+        The covariance entries (m^2, m rad, rad^2).
+    nis : ndarray (N,) or float
+        Normalised innovation squared of the last update (NaN before any).
+    """
+
+    __slots__ = ("d", "alpha", "P_dd", "P_da", "P_aa", "nis")
+
+    def __init__(self, d, alpha, P_dd, P_da, P_aa, nis=math.nan):
+        self.d, self.alpha, self.P_dd, self.P_da, self.P_aa, self.nis = d, alpha, P_dd, P_da, P_aa, nis
+
+    @property
+    def scalar(self) -> bool:
+        """True when the components are Python floats (a single run)."""
+        return isinstance(self.d, float)
+
+    @property
+    def x(self) -> np.ndarray:
+        """The estimates, shape ``(N, 2)`` (m, rad)."""
+        return np.stack([np.atleast_1d(self.d), np.atleast_1d(self.alpha)], axis=-1).astype(np.float64)
+
+    @property
+    def P(self) -> np.ndarray:
+        """The covariances, shape ``(N, 2, 2)``."""
+        dd, da, aa = (np.atleast_1d(np.asarray(v, dtype=np.float64)) for v in (self.P_dd, self.P_da, self.P_aa))
+        return np.stack([np.stack([dd, da], -1), np.stack([da, aa], -1)], -2)
+
+    def components(self) -> tuple:
+        return (self.d, self.alpha, self.P_dd, self.P_da, self.P_aa, self.nis)
+
+    def select(self, mask: Any, other: "FilterState") -> "FilterState":
+        """Runs where ``mask`` is true from ``self``, the others from ``other``."""
+        if self.scalar:
+            return self if mask else other
+        return FilterState(*(np.where(mask, a, b) for a, b in zip(self.components(), other.components())))
+
+    def healthy(self) -> Any:
+        """Per run: every component finite and ``P`` positive definite.
+
+        For a symmetric 2x2 matrix, positive definite is exactly
+        ``P_dd > 0`` and ``det P > 0`` (then ``P_aa > 0`` follows; it is
+        tested too, for the diagnostic's sake).
+        """
+        det = self.P_dd * self.P_aa - self.P_da * self.P_da
+        if self.scalar:
+            values = (self.d, self.alpha, self.P_dd, self.P_da, self.P_aa)
+            return all(math.isfinite(v) for v in values) and self.P_dd > 0 and self.P_aa > 0 and det > 0
+        finite = np.isfinite(self.d) & np.isfinite(self.alpha) & np.isfinite(det)
+        finite &= np.isfinite(self.P_dd) & np.isfinite(self.P_da) & np.isfinite(self.P_aa)
+        return finite & (self.P_dd > 0) & (self.P_aa > 0) & (det > 0)
+
+    @classmethod
+    def from_arrays(cls, x0: np.ndarray, P0: np.ndarray) -> "FilterState":
+        """A batch state from ``x0`` ``(N, 2)`` and ``P0`` ``(N, 2, 2)``; floats when ``N = 1``."""
+        x0 = np.asarray(x0, dtype=np.float64)
+        P0 = np.asarray(P0, dtype=np.float64)
+        if x0.shape[0] == 1:
+            return cls(float(x0[0, 0]), float(wrap_angle(x0[0, 1])), float(P0[0, 0, 0]),
+                       float(0.5 * (P0[0, 0, 1] + P0[0, 1, 0])), float(P0[0, 1, 1]))
+        nan = np.full(x0.shape[0], np.nan)
+        return cls(x0[:, 0].copy(), wrap_angle(x0[:, 1]), P0[:, 0, 0].copy(),
+                   0.5 * (P0[:, 0, 1] + P0[:, 1, 0]), P0[:, 1, 1].copy(), nan)
+
+
+@dataclass(frozen=True)
+class FilterProblem:
+    """Everything a filter knows besides the measurements.
+
+    Attributes
+    ----------
+    sensor : BoundSensor
+        The measurement model with its parameters fixed.
+    dt : float, s
+        Sample period.
+    steps : StepInputs
+        The known inputs of each of the ``T - 1`` steps (start, middle, end).
+    Q : ndarray (2, 2)
+        Process-noise intensity (m^2/s, m rad/s, rad^2/s); ``Q * dt`` is
+        added each step.
+    R : ndarray (m, m)
+        Measurement-noise covariance (A^2).
+    """
+
+    sensor: BoundSensor
+    dt: float
+    steps: StepInputs
+    Q: np.ndarray
+    R: np.ndarray
+
+
+class BatchFilter:
+    """Base class of observer plugins (entry-point group ``electroloc.observers``).
+
+    A subclass implements :meth:`predict` (from sample ``k`` to ``k + 1``)
+    and :meth:`update` (with sample ``k``'s measurement), both on a whole
+    :class:`FilterState` batch, returning a new state. Gating, health
+    checks and recording are :func:`run_filter`'s job.
+
+    Parameters
+    ----------
+    problem : FilterProblem
+    options : mapping
+        The scenario's ``options`` for this observer, as returned by
+        :meth:`check_options`.
+    """
+
+    #: Options a subclass accepts, with their defaults.
+    OPTIONS: ClassVar[Mapping[str, float]] = {"domain_margin": 0.01}
+
+    def __init__(self, problem: FilterProblem, options: Mapping[str, Any] | None = None):
+        self.problem = problem
+        self.sensor = problem.sensor
+        self.options = dict(self.check_options(dict(options or {})))
+        self.domain_margin = float(self.options["domain_margin"])
+
+    @classmethod
+    def check_options(cls, options: dict) -> dict:
+        """Validate and complete the scenario's ``options``.
+
+        ``domain_margin`` (m, default 0.01, >= 0) is how far inside the
+        validity domain :meth:`project` keeps the estimate.
+
+        Raises
+        ------
+        ValueError
+            An unknown option, or a bad value; the message starts with the
+            option's name (the scenario loader adds the file and key).
+        """
+        out = dict(cls.OPTIONS)
+        for key, value in options.items():
+            if key not in cls.OPTIONS:
+                raise ValueError(f"unknown option '{key}'; expected {', '.join(cls.OPTIONS) or 'none'}")
+            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+                raise ValueError(f"{key}: must be a finite number, got {value!r}")
+            out[key] = float(value)
+        if out["domain_margin"] < 0:
+            raise ValueError(f"domain_margin: must be >= 0 (m), got {out['domain_margin']:g}")
+        return out
+
+    # ------------------------------------------------------------ filter API
+    def predict(self, state: FilterState, k: int) -> FilterState:  # pragma: no cover - interface
+        """Propagate the batch from sample ``k`` to ``k + 1``."""
+        raise NotImplementedError
+
+    def update(self, state: FilterState, y: list) -> FilterState:  # pragma: no cover - interface
+        """Correct the batch with one sample: ``y`` is a list of ``m`` channel values (arrays or floats)."""
+        raise NotImplementedError
+
+    # --------------------------------------------------------------- helpers
+    def project(self, d: Any, alpha: Any) -> Any:
+        """Keep the estimate in the model's domain: return ``d`` raised where needed.
+
+        The sensor models are valid only while both spheres are clear of the
+        wall (``margin > 0``, with ``margin = d - (L/2)|cos alpha| - R`` for
+        the dipoles) and singular at ``2 d = L cos alpha``. An estimate
+        whose margin falls below ``domain_margin`` is moved along ``d``, at
+        fixed ``alpha``, to margin ``domain_margin``: the smallest change
+        that restores validity, since a clearance grows one-for-one with
+        ``d``. ``alpha`` is left alone: it carries the orientation, which the
+        domain does not constrain. The covariance is not changed.
+        """
+        floor = self.domain_margin
+        if isinstance(d, float):
+            short = floor - self.sensor.margin_scalar(d, alpha)
+            return d + short if short > 0 else d
+        short = floor - np.asarray(self.sensor.margin(d, alpha), dtype=np.float64)
+        return d + np.maximum(short, 0.0)
+
+
+@dataclass
+class FilterResult:
+    """A batch's estimates over time, from :func:`run_filter` with ``keep=True``.
+
+    Attributes
+    ----------
+    x : ndarray (T, N, 2)
+        Estimates (m, rad) at every sample.
+    P : ndarray (T, N, 2, 2)
+        Covariances.
+    nis : ndarray (T, N)
+        NIS of the latest update made by each sample (NaN before the first).
+    active : ndarray of bool (T, N)
+        The observer had been set in motion (detection latched) by then.
+    diverged : ndarray of bool (T, N)
+        The run had failed its health check by then; it is frozen at its
+        last healthy state.
+    start : ndarray of int (N,)
+        Sample index of detection per run (``T`` if never).
+    """
+
+    x: np.ndarray
+    P: np.ndarray
+    nis: np.ndarray
+    active: np.ndarray
+    diverged: np.ndarray
+    start: np.ndarray
+
+
+StepCallback = Callable[[int, FilterState, Any, Any], None]
+
+
+def run_filter(
+    filt: BatchFilter,
+    y: np.ndarray,
+    x0: np.ndarray,
+    P0: np.ndarray,
+    start: np.ndarray,
+    *,
+    callback: StepCallback | None = None,
+    keep: bool = True,
+) -> FilterResult | None:
+    """Run a filter over every sample, with detection gating and health checks.
+
+    Parameters
+    ----------
+    filt : BatchFilter
+    y : ndarray, A
+        Measurements, shape ``(T, m)`` (the same for every run) or
+        ``(T, N, m)``.
+    x0 : ndarray, shape (N, 2)
+        Initial estimates (m, rad).
+    P0 : ndarray, shape (2, 2) or (N, 2, 2)
+        Initial covariances.
+    start : ndarray of int, shape (N,)
+        Per run, the sample index at which detection latched (``>= T``:
+        never). Before it the estimate stays at ``x0`` and ``P`` at ``P0``;
+        at it the first update is made, with no prediction (the initial
+        estimate is the estimate at detection); after it each sample is a
+        prediction then an update.
+    callback : callable, optional
+        ``callback(k, state, active, diverged)`` after each sample ``k``;
+        lets a caller keep summaries instead of trajectories.
+    keep : bool
+        Record and return every sample's state (else return ``None``).
+
+    Returns
+    -------
+    FilterResult or None
+
+    Notes
+    -----
+    After every prediction and update the run's health is checked
+    (:meth:`FilterState.healthy`), and the initial state's at detection. A
+    run that fails is flagged as diverged from that sample on and frozen at
+    its last healthy state, so outputs never carry silent NaN.
+    """
+    x0 = np.asarray(x0, dtype=np.float64)
+    n_runs = x0.shape[0]
+    P0 = np.broadcast_to(np.asarray(P0, dtype=np.float64), (n_runs, 2, 2))
+    y = np.asarray(y, dtype=np.float64)
+    T = y.shape[0]
+    start = np.broadcast_to(np.asarray(start, dtype=np.int64), (n_runs,)).copy()
+    state = FilterState.from_arrays(x0, P0)
+    scalar = state.scalar
+    initial_ok = state.healthy()
+    if scalar:
+        rows = [[float(v) for v in row] for row in (y if y.ndim == 2 else y[:, 0, :])]
+        first = int(start[0])
+        diverged = False
+    else:
+        per_run = y.ndim == 3
+        m = y.shape[-1]
+        diverged = np.zeros(n_runs, dtype=bool)
+
+    record = [] if keep else None
+    active_log = np.zeros((T, n_runs), dtype=bool) if keep else None
+    diverged_log = np.zeros((T, n_runs), dtype=bool) if keep else None
+    for k in range(T):
+        if scalar:
+            active = k >= first
+            if k == first and not initial_ok:
+                diverged = True
+            if active and not diverged:
+                new = state if k == first else filt.predict(state, k - 1)
+                new = filt.update(new, rows[k])
+                if new.healthy():
+                    state = new
+                else:
+                    diverged = True
+        else:
+            active = k >= start
+            diverged = diverged | ((k == start) & ~initial_ok)
+            live = active & ~diverged
+            if live.any():
+                moving = live & (k > start)
+                new = filt.predict(state, k - 1).select(moving, state) if moving.any() else state
+                yk = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
+                new = filt.update(new, yk)
+                ok = new.healthy()
+                diverged = diverged | (live & ~ok)
+                state = new.select(live & ok, state)
+        if keep:
+            record.append(state.components())
+            active_log[k] = active
+            diverged_log[k] = diverged
+        if callback is not None:
+            callback(k, state, active, diverged)
+    if not keep:
+        return None
+    comps = np.array(record, dtype=np.float64).reshape(T, 6, n_runs)
+    x = np.stack([comps[:, 0], comps[:, 1]], axis=-1)
+    P = np.empty((T, n_runs, 2, 2))
+    P[..., 0, 0], P[..., 0, 1], P[..., 1, 0], P[..., 1, 1] = comps[:, 2], comps[:, 3], comps[:, 3], comps[:, 4]
+    return FilterResult(x, P, comps[:, 5], active_log, diverged_log, np.minimum(start, T))
