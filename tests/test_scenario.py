@@ -177,7 +177,7 @@ CASES = [
      ["unknown sensor 'three-spheres'", "installed: " + ", ".join(sorted(sensor_names()))]),
     ("unknown-extra-sensor", setter("sensors", ["six-spheres"]), "sensors[0]", ["unknown sensor 'six-spheres'"]),
     ("sensor-number", setter("observers.0.sensor", 2), "observers[0].sensor", ["must be a sensor name"]),
-    ("unknown-filter", setter("observers.0.filter", "ukf"), "observers[0].filter", ["unknown filter 'ukf'", "installed: ekf"]),
+    ("unknown-filter", setter("observers.0.filter", "particle"), "observers[0].filter", ["unknown filter 'particle'", "installed: ekf"]),
     ("duplicate-observer", setter("observers.1.name", "Ofk1"), "observers[1].name", ["duplicate observer name 'Ofk1'"]),
     # covariances
     ("P0-wrong-size", setter("observers.0.P0", [1.0, 1.0, 1.0]), "observers[0].P0", ["diagonal must have 2 entries, got 3"]),

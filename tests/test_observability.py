@@ -1,0 +1,545 @@
+"""Observability: Lie-derivative ranks, Fisher information, symmetries and the pair search.
+
+Numbers checked here are derived independently of the code: Lie
+derivatives of toy sensors written out by hand, singular values of
+matrices whose SVD is obvious, a Fisher information rebuilt from finite
+differences of the real integrator, and the paper's findings (Sec. IV-A).
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from importlib import metadata
+
+import numpy as np
+import pandas as pd
+import pytest
+import sympy as sp
+from click.testing import CliRunner
+
+from electroloc import PluginError, ScenarioError, SensorModel, plugins
+from electroloc.cli import main
+from electroloc.motion import StepInputs, integrate
+from electroloc.observability import (
+    GAP_LIMIT,
+    WindowPaths,
+    _grid_starts,
+    _lowest_valid_distance,
+    analyse,
+    exact_rank,
+    fisher_information,
+    input_derivatives,
+    lie_matrix,
+    scaled_rank,
+    search_window,
+)
+from electroloc.plotting import observability_figure
+from electroloc.scenario import load_scenario
+from electroloc.sensor import symbols
+from electroloc.simulate import simulate
+from electroloc.symmetry import find_symmetries, wrap, zero_runs
+
+from conftest import PAPER_SCENARIOS, SCENARIOS
+
+PARAMS = {"conductivity": 0.01, "tension": 1.0, "radius": 0.05, "spacing": 1.0}
+
+
+# --------------------------------------------------------------- toy sensors
+class QuadraticToy(SensorModel):
+    """g = d + 3 alpha^2: even in alpha, with hand-derivable Lie derivatives."""
+
+    name = "toy-quadratic"
+    channels = ("y",)
+
+    def expressions(self, s):
+        return {"y": s.d + 3 * s.alpha**2}
+
+
+class CosineToy(SensorModel):
+    """g = d cos(alpha): for the second-order (input-derivative) terms."""
+
+    name = "toy-cosine"
+    channels = ("y",)
+
+    def expressions(self, s):
+        import sympy as sp
+
+        return {"y": s.d * sp.cos(s.alpha)}
+
+
+class ChiralToy(SensorModel):
+    """g = [cos(alpha)/d, sin(alpha)/d]: sees the full angle, so no symmetry at all."""
+
+    name = "toy-chiral"
+    channels = ("c", "s")
+
+    def expressions(self, s):
+        import sympy as sp
+
+        return {"c": sp.cos(s.alpha) / s.d, "s": sp.sin(s.alpha) / s.d}
+
+
+class ThreeFoldToy(SensorModel):
+    """g = [d + cos(3 alpha), sin(3 alpha)]: invariant under exactly two maps, the 1/3 turns."""
+
+    name = "toy-threefold"
+    channels = ("c", "s")
+
+    def expressions(self, s):
+        import sympy as sp
+
+        return {"c": s.d + sp.cos(3 * s.alpha), "s": sp.sin(3 * s.alpha)}
+
+
+class FlatSensor(SensorModel):
+    """A current that depends on d only: the angle is invisible to it."""
+
+    name = "flat"
+    channels = ("I",)
+
+    def expressions(self, s):
+        return {"I": 2 * 3.141592653589793 * s.gamma * s.R * s.e * (1 + s.R / s.L - s.k * s.R / (2 * s.d))}
+
+
+def _symbolic_equal(a, b) -> bool:
+    return sp.simplify(a - b) == 0
+
+
+# ---------------------------------------------------------- the Lie derivatives
+def test_first_order_matrix_matches_hand_derivation():
+    s = symbols()
+    lie = lie_matrix(QuadraticToy(), 1)
+    # g = d + 3a^2; L_f g = -V cos(a) + 6 a psi_dot.
+    expected = sp.Matrix([[1, 6 * s.alpha], [0, s.V * sp.sin(s.alpha) + 6 * s.psi_dot]])
+    assert lie.matrix.shape == (2, 2)
+    assert all(_symbolic_equal(lie.matrix[i, j], expected[i, j]) for i in range(2) for j in range(2))
+    assert lie.inputs == (("V", 0), ("psi_dot", 0))
+    # The compiled form agrees with the hand formula at arbitrary numbers.
+    d, a, V, w = np.array([2.0, 3.0]), np.array([0.3, -1.1]), np.array([1.0, 0.5]), np.array([0.2, -0.7])
+    O = lie.evaluate(d, a, {("V", 0): V, ("psi_dot", 0): w}, PARAMS)
+    np.testing.assert_allclose(O[:, 0, :], np.stack([np.ones(2), 6 * a], -1), rtol=1e-14)
+    np.testing.assert_allclose(O[:, 1, :], np.stack([np.zeros(2), V * np.sin(a) + 6 * w], -1), rtol=1e-14)
+
+
+def test_second_order_includes_input_derivatives():
+    s = symbols()
+    lie = lie_matrix(CosineToy(), 2)
+    Vd, wd = sp.Symbol("V_d1", real=True), sp.Symbol("psi_dot_d1", real=True)
+    d, a, V, w = s.d, s.alpha, s.V, s.psi_dot
+    # By hand: L1 = -V cos^2 a - d w sin a;
+    # L2 = dL1/dd * (-V cos a) + dL1/da * w + dL1/dV * V' + dL1/dw * w'
+    #    = (w sin a V cos a) + (2 V cos a sin a - d w cos a) w - cos^2 a V' - d sin a w'.
+    L2 = w * sp.sin(a) * V * sp.cos(a) + (2 * V * sp.cos(a) * sp.sin(a) - d * w * sp.cos(a)) * w \
+        - sp.cos(a) ** 2 * Vd - d * sp.sin(a) * wd
+    expected_rows = [
+        [sp.cos(a), -d * sp.sin(a)],
+        [-w * sp.sin(a), 2 * V * sp.cos(a) * sp.sin(a) - d * w * sp.cos(a)],
+        [sp.diff(L2, d), sp.diff(L2, a)],
+    ]
+    assert lie.matrix.shape == (3, 2)
+    for i, row in enumerate(expected_rows):
+        for j, entry in enumerate(row):
+            assert _symbolic_equal(lie.matrix[i, j], entry), (i, j)
+    assert set(lie.inputs) == {("V", 0), ("psi_dot", 0), ("V", 1), ("psi_dot", 1)}
+    assert list(lie.row_order) == [0, 1, 2]
+
+
+def test_order_below_one_is_rejected():
+    with pytest.raises(ScenarioError, match="observability.order: must be an integer >= 1, got 0"):
+        lie_matrix(QuadraticToy(), 0)
+
+
+def test_sensor_without_alpha_is_a_clear_error():
+    with pytest.raises(PluginError, match="sensor 'flat': no channel depends on alpha"):
+        lie_matrix(FlatSensor(), 1)
+
+
+# ------------------------------------------------------------------- the rank
+def test_rank_drops_at_alpha_zero_without_yaw_and_is_full_with_yaw():
+    lie = lie_matrix(QuadraticToy(), 1)
+    a = np.array([0.0, 0.0])
+    w = np.array([0.0, 0.3])
+    O = lie.evaluate(np.array([2.0, 2.0]), a, {("V", 0): np.ones(2), ("psi_dot", 0): w}, PARAMS)
+    r = scaled_rank(O, np.ones(2), np.ones(2), 1e-6)
+    # O = [[1, 0], [0, 6 w]]: singular values {1, 0} then {1.8, 1}.
+    assert list(r.rank) == [1, 2]
+    np.testing.assert_allclose(r.sigma_max, [1.0, 1.8], rtol=1e-14)
+    np.testing.assert_allclose(r.sigma_min, [0.0, 1.0], atol=1e-15)
+    np.testing.assert_allclose(r.tol, [1e-6, 1.8e-6], rtol=1e-14)
+    assert r.cond[0] == np.inf and r.cond[1] == pytest.approx(1.8)
+    # Weakest direction: alpha without yaw, d with it (its singular value is 1 < 1.8).
+    np.testing.assert_allclose([r.weak_d[0], r.weak_alpha[0]], [0.0, 1.0], atol=1e-15)
+    np.testing.assert_allclose([r.weak_d[1], r.weak_alpha[1]], [1.0, 0.0], atol=1e-15)
+    # And exactly, with d, V and the parameters left symbolic:
+    assert exact_rank(lie, 0) == 1
+
+
+def test_scaling_of_rows_and_columns():
+    # O = diag(2, 1e-3); noise 2 on row 0 and time_scale 10 on row 1 (order 1),
+    # d_ref = 1, alpha_ref = 0.5: scaled = diag(2/2 * 1, 1e-3 * 10 * 0.5) = diag(1, 5e-3).
+    O = np.array([[[2.0, 0.0], [0.0, 1e-3]]])
+    r = scaled_rank(O, np.array([1 / 2.0, 10.0]), np.array([1.0, 0.5]), 1e-2)
+    np.testing.assert_allclose([r.sigma_max[0], r.sigma_min[0]], [1.0, 5e-3], rtol=1e-14)
+    assert r.rank[0] == 1  # 5e-3 < 1e-2 * 1
+    r = scaled_rank(O, np.array([1 / 2.0, 10.0]), np.array([1.0, 0.5]), 1e-3)
+    assert r.rank[0] == 2
+
+
+def test_input_derivatives_are_exact_for_a_linear_input():
+    t = np.linspace(0.0, 2.0, 21)
+    u = input_derivatives(t, 1.0 + 0.0 * t, 0.5 * t - 0.2, 2)
+    np.testing.assert_allclose(u[("psi_dot", 1)], 0.5, rtol=1e-12)
+    np.testing.assert_allclose(u[("psi_dot", 2)], 0.0, atol=1e-12)
+    np.testing.assert_allclose(u[("V", 1)], 0.0, atol=1e-12)  # rounding of the spacing only
+
+
+# ------------------------------------------------------------------ symmetries
+def test_symmetry_finder_on_models_with_none_and_with_two():
+    assert find_symmetries(ChiralToy()) == ()
+    found = find_symmetries(ThreeFoldToy())
+    assert [s.label for s in found] == ["alpha -> alpha + 2*pi/3", "alpha -> alpha + 4*pi/3"]
+    # A rotation changes cos(alpha), hence d_dot: consistent only when V == 0.
+    assert [s.required_zero for s in found] == [("V",), ("V",)]
+
+
+def test_symmetries_of_the_paper_sensors():
+    two = find_symmetries(plugins.load_sensor("two-spheres"))
+    # I depends on cos^2 and sin^2 only: the three maps of the Klein group.
+    assert {s.label: s.required_zero for s in two} == {
+        "alpha -> -alpha": ("psi_dot",),  # the paper's mirror, while psi_dot == 0
+        "alpha -> pi - alpha": ("V", "psi_dot"),
+        "alpha -> alpha + pi": ("V",),
+    }
+    # The differences are odd in alpha and swap under pi - alpha: no symmetry.
+    assert find_symmetries(plugins.load_sensor("four-hemispheres")) == ()
+
+
+def test_zero_runs_are_maximal_and_of_positive_length():
+    t = np.arange(0, 10.01, 0.5)
+    w = np.where(t < 4, 0.0, np.sin(t - 4.0))  # zero until 4 s, then a sine with zeros near 7.1 s
+    runs = zero_runs(t, {"psi_dot": w, "V": np.ones_like(t)}, ("psi_dot",))
+    assert runs == [(0, 8)]  # t = 0 .. 4.0 inclusive; isolated zero crossings are no window
+    assert zero_runs(t, {"psi_dot": w, "V": np.ones_like(t)}, ("V", "psi_dot")) == []
+
+
+# ------------------------------------------------------------------- the search
+def _window(name: str, start: float, length: float = 1.0):
+    sc = load_scenario(SCENARIOS / f"{name}.yaml")
+    tr = simulate(sc).trajectory
+    steps = StepInputs.sample(sc.inputs, tr.t[:-1], sc.dt)
+    first = int(round(start / sc.dt))
+    n = int(round(length / sc.dt))
+    paths = WindowPaths.build(tr.alpha[first:first + n + 1] - tr.alpha[first], steps.at(slice(first, first + n)), sc.dt)
+    return sc, tr, paths, first
+
+
+def test_window_paths_match_the_integrator():
+    sc, tr, paths, first = _window("slalom", 5.0)
+    # From a different state than the trajectory's: integrate eq. (8) afresh.
+    shifted = lambda t: sc.inputs(t + tr.t[first])  # noqa: E731
+    ref = integrate(shifted, tr.t[first:first + 101] - tr.t[first], 1.7, -0.4)
+    d, alpha, A = paths.path(1.7, -0.4)
+    np.testing.assert_allclose(d, ref.d, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(alpha, ref.alpha, rtol=0, atol=1e-12)
+    # d d_k / d alpha_0 by central differences of the integrator.
+    h = 1e-6
+    up = integrate(shifted, ref.t, 1.7, -0.4 + h).d
+    down = integrate(shifted, ref.t, 1.7, -0.4 - h).d
+    np.testing.assert_allclose(A, (up - down) / (2 * h), rtol=0, atol=1e-8)
+
+
+def test_search_rediscovers_the_mirror_without_being_told():
+    sc, tr, paths, first = _window("diagonal", 6.0)
+    model = plugins.load_sensor("two-spheres")
+    sigma = np.array([sc.noise["I"]])
+    x1 = np.array([tr.d[first], tr.alpha[first]])
+    refs = np.ones(2)
+    d_low = _lowest_valid_distance(model, sc.params)
+    # The starts come from a grid, none of them at the mirror state.
+    y1 = model.measure(*paths.path(*x1)[:2], sc.params)
+    lo, hi = np.array([d_low, x1[1] - np.pi]), np.array([2 * x1[0] + 1, x1[1] + np.pi])
+    starts = _grid_starts(model, sc.params, sigma, y1, paths, x1, lo, hi, refs, 0.2, 8)
+    mirror = np.array([x1[0], -x1[1]])
+    assert min(np.linalg.norm(z - mirror) for z in starts) > 0.02
+    d2, a2, gap = search_window(model, sc.params, sigma, tuple(x1), paths, refs, 0.2, 8, d_low)
+    assert d2 == pytest.approx(x1[0], abs=1e-6)
+    assert a2 == pytest.approx(-x1[1], abs=1e-6)
+    assert gap < 1e-6
+
+
+def test_search_respects_the_excluded_ball():
+    # Perpendicular, far from the wall: Ofk1's best match lies on the ball.
+    sc, tr, paths, first = _window("perpendicular", 0.0)
+    model = plugins.load_sensor("two-spheres")
+    x1 = (tr.d[first], tr.alpha[first])
+    for sep in (0.2, 0.35):
+        d2, a2, gap = search_window(model, sc.params, np.array([1e-8]), x1, paths, np.ones(2), sep, 8,
+                                    _lowest_valid_distance(model, sc.params))
+        assert math.hypot(d2 - x1[0], a2 - x1[1]) == pytest.approx(sep, rel=1e-9)
+        assert gap > 0
+
+
+# ------------------------------------------------------------ Fisher information
+def test_fisher_information_matches_finite_differences_of_the_integrator():
+    sc, tr, paths, first = _window("slalom", 6.0, length=0.5)
+    model = plugins.load_sensor("four-hemispheres")
+    sigma = np.array([sc.noise[c] for c in model.channels])
+    n = 50
+    t_win = tr.t[first:first + n + 1] - tr.t[first]
+    shifted = lambda t: sc.inputs(t + tr.t[first])  # noqa: E731
+    x0 = np.array([tr.d[first], tr.alpha[first]])
+    # Independent: J by central differences of integrate() + measure().
+    cols = []
+    for j, h in enumerate((1e-6, 1e-7)):
+        e = np.zeros(2)
+        e[j] = h
+        up = integrate(shifted, t_win, *(x0 + e))
+        dn = integrate(shifted, t_win, *(x0 - e))
+        cols.append((model.measure(up.d, up.alpha, sc.params) - model.measure(dn.d, dn.alpha, sc.params)) / (2 * h))
+    J = np.stack(cols, axis=-1) / sigma[None, :, None]  # (n+1, m, 2)
+    fim = np.einsum("kmi,kmj->ij", J, J)
+    expected_crb = np.sqrt(np.diag(np.linalg.inv(fim)))
+    # The code's, on the same window: d_ref = 2 m, alpha_ref = 0.5 rad.
+    refs = np.array([2.0, 0.5])
+    H = model.jacobian(tr.d[first:first + n + 1], tr.alpha[first:first + n + 1], sc.params)
+    steps = StepInputs.sample(sc.inputs, tr.t[first:first + n], sc.dt)
+    from electroloc.motion import rk4_increment
+
+    _, _, a = rk4_increment(tr.alpha[first:first + n], steps, sc.dt)
+    res = fisher_information(H, a, sigma, n, refs, 1e-6)
+    scaled = fim * np.outer(refs, refs)
+    eig = np.linalg.eigvalsh(scaled)
+    assert res.eig_min[0] == pytest.approx(eig[0], rel=1e-5)
+    assert res.eig_max[0] == pytest.approx(eig[1], rel=1e-5)
+    assert res.crb_d[0] == pytest.approx(expected_crb[0], rel=1e-5)
+    assert res.crb_alpha[0] == pytest.approx(expected_crb[1], rel=1e-5)
+    # Only one full window fits in n + 1 samples: the rest are empty.
+    assert np.isnan(res.crb_d[1:]).all()
+
+
+# ----------------------------------------------------------------- the scenarios
+@pytest.fixture(scope="module")
+def results():
+    return {name: analyse(load_scenario(SCENARIOS / f"{name}.yaml")) for name in PAPER_SCENARIOS}
+
+
+def _observer(result, name):
+    return next(ob for ob in result.observers if ob.observer == name)
+
+
+@pytest.mark.parametrize(
+    "scenario, observer, rank",
+    [("slalom", "Ofk1", 2), ("slalom", "Ofk2", 2), ("diagonal", "Ofk1", 2), ("diagonal", "Ofk2", 2),
+     ("perpendicular", "Ofk1", 1), ("perpendicular", "Ofk2", 2)],
+)
+def test_paper_ranks(results, scenario, observer, rank):
+    ob = _observer(results[scenario], observer)
+    assert ob.ranks.rank.min() == rank and ob.ranks.rank.max() == rank
+
+
+def test_perpendicular_rank_drop_is_structural(results):
+    ofk1 = _observer(results["perpendicular"], "Ofk1")
+    ofk2 = _observer(results["perpendicular"], "Ofk2")
+    # alpha = 0 and psi_dot = 0 at every sample: the exact check runs everywhere.
+    assert (ofk1.rank_exact == 1).all() and (ofk2.rank_exact == 2).all()
+    assert (ofk1.ranks.sigma_min == 0).all()
+    np.testing.assert_allclose(ofk1.ranks.weak_alpha, 1.0)  # the unobservable direction is alpha
+    assert np.isinf(ofk1.fisher.crb_alpha[np.isfinite(ofk1.fisher.eig_max)]).all()
+    assert np.isfinite(ofk2.fisher.crb_alpha[np.isfinite(ofk2.fisher.eig_max)]).all()
+    # Nowhere else is alpha a multiple of pi with psi_dot = 0.
+    assert np.isnan(_observer(results["slalom"], "Ofk1").rank_exact).all()
+
+
+def _is_mirror(p) -> bool:
+    return abs(p.d2 - p.d1) < 0.05 and abs(float(wrap(p.alpha2 + p.alpha1))) < 0.05
+
+
+def test_mirror_pair_for_ofk1_with_psi_dot_zero(results):
+    for name, t_end in (("perpendicular", 3.4), ("diagonal", 14.0)):
+        pairs = _observer(results[name], "Ofk1").pairs
+        sym = [p for p in pairs if p.kind == "symmetry"]
+        assert [(p.map, p.t_start, p.t_end) for p in sym] == [("alpha -> -alpha", 0.0, t_end)]
+        assert all(_is_mirror(p) and p.output_gap < 1e-8 for p in sym)
+    # In the diagonal test the search finds the mirror in every window, untold.
+    search = [p for p in _observer(results["diagonal"], "Ofk1").pairs if p.kind == "search"]
+    assert len(search) == 14 and all(_is_mirror(p) and p.output_gap < 1e-6 for p in search)
+
+
+def test_mirror_pair_never_for_ofk2(results):
+    for name in PAPER_SCENARIOS:
+        pairs = _observer(results[name], "Ofk2").pairs
+        assert not [p for p in pairs if p.kind == "symmetry"]
+        # A pair at the mirror of a state off the axis (alpha1 != 0) would be the paper's ambiguity.
+        assert not [p for p in pairs if _is_mirror(p) and abs(p.alpha1) > 0.2]
+        assert all(p.output_gap <= GAP_LIMIT for p in pairs)
+
+
+def test_slalom_mirror_only_while_the_yaw_rate_is_zero(results):
+    pairs = _observer(results["slalom"], "Ofk1").pairs
+    sym = [p for p in pairs if p.kind == "symmetry"]
+    assert [(p.t_start, p.t_end) for p in sym] == [(0.0, 4.0)]
+    mirror = [p for p in pairs if _is_mirror(p)]
+    assert mirror and all(p.t_end <= 4.0 for p in mirror)
+
+
+# --------------------------------------------------------------------- goldens
+OBS_TOL = {
+    "tol": (1e-6, 0.0), "sigma_min": (1e-6, 1e-12), "sigma_max": (1e-6, 0.0), "cond": (1e-6, 0.0),
+    "weak_d": (0.0, 1e-6), "weak_alpha": (0.0, 1e-6),
+    "fim_eig_min": (1e-6, 1e-9), "fim_eig_max": (1e-6, 0.0), "crb_d": (1e-6, 0.0), "crb_alpha": (1e-6, 0.0),
+}
+# Search results come out of least squares: their positions and gaps may wobble.
+PAIR_TOL = {"d2": (0.0, 1e-4), "alpha2": (0.0, 1e-4), "output_gap": (0.0, 0.02)}
+
+
+@pytest.mark.parametrize("name", PAPER_SCENARIOS)
+def test_golden_observability(results, golden, name):
+    result = results[name]
+    table = result.table()
+    # Every 20th sample of each observer: 0.2 s apart.
+    decimated = table[(np.round(table["t"] / result.scenario.dt).astype(int) % 20) == 0].reset_index(drop=True)
+    golden.check(decimated, f"observability/{name}-observability", OBS_TOL)
+
+
+@pytest.mark.parametrize("name", PAPER_SCENARIOS)
+def test_golden_indistinguishable(results, golden, name):
+    golden.check(results[name].pairs_table(), f"observability/{name}-indistinguishable", PAIR_TOL)
+
+
+def test_golden_summary(results, golden):
+    summary = pd.concat([results[n].summary() for n in PAPER_SCENARIOS], ignore_index=True)
+    golden.check(summary, "observability/summary")
+
+
+# ------------------------------------------------------------------------ plot
+def test_figure_layout(results):
+    result = results["perpendicular"]
+    fig = observability_figure(result)
+    ax_r, ax_s = fig.axes
+    assert ax_r.get_ylabel() == "rank" and ax_s.get_yscale() == "log"
+    assert [line.get_label() for line in ax_r.get_lines()] == ["Ofk1", "Ofk2"]
+    np.testing.assert_array_equal(ax_r.get_lines()[0].get_ydata(), 1)
+    # sigma_min and tol per observer; Ofk1's zeros are drawn at the floor, not dropped.
+    assert len(ax_s.get_lines()) == 4
+    assert np.isfinite(ax_s.get_lines()[0].get_ydata()).all()
+    # One shaded span (Ofk1's merged windows) in each panel.
+    assert len(ax_s.patches) == 1 and len(ax_r.patches) == 1
+    assert "Ofk1: indistinguishable pair" in [h.get_label() for h in ax_s.get_legend().legend_handles]
+    from electroloc.plotting import pyplot
+
+    pyplot().close(fig)
+
+
+# ------------------------------------------------------------------ CLI, errors
+def _write(tmp_path, name, text):
+    path = tmp_path / f"{name}.yaml"
+    path.write_text(text, encoding="utf-8")
+    return path
+
+
+BASE = (SCENARIOS / "perpendicular.yaml").read_text(encoding="utf-8")
+
+
+def test_cli_writes_every_file(tmp_path):
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert "observability perpendicular Ofk1: rank 1..1, 1 symmetry" in res.output
+    table = pd.read_csv(out / "perpendicular" / "observability.csv")
+    assert list(table.columns[:7]) == ["t", "observer", "rank", "tol", "sigma_min", "sigma_max", "cond"]
+    assert {"weak_d", "weak_alpha", "fim_eig_min", "fim_eig_max", "crb_d", "crb_alpha", "rank_exact"} <= set(table.columns)
+    assert len(table) == 2 * 341
+    pairs = pd.read_csv(out / "perpendicular" / "indistinguishable.csv")
+    assert list(pairs.columns[:9]) == ["observer", "t_start", "t_end", "d1", "alpha1", "d2", "alpha2", "output_gap", "kind"]
+    assert set(pairs["kind"]) <= {"symmetry", "search"} and "symmetry" in set(pairs["kind"])
+    summary = pd.read_csv(out / "observability_summary.csv")
+    assert summary.to_dict("records") == [
+        {"test": "perpendicular", "observer": "Ofk1", "rank_min": 1, "rank_max": 1, "share_full_rank": 0.0},
+        {"test": "perpendicular", "observer": "Ofk2", "rank_min": 2, "rank_max": 2, "share_full_rank": 1.0},
+    ]
+    png = out / "perpendicular" / "observability.png"
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+def test_cli_order_two_keeps_the_mirror_rank_drop(tmp_path):
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out), "--order", "2"])
+    assert res.exit_code == 0, res.output
+    table = pd.read_csv(out / "perpendicular" / "observability.csv")
+    # The mirror symmetry holds at every order, so no Lie derivative restores the rank.
+    ofk1 = table[table["observer"] == "Ofk1"]
+    assert (ofk1["rank"] == 1).all() and (ofk1["rank_exact"] == 1).all()
+    assert (table[table["observer"] == "Ofk2"]["rank"] == 2).all()
+
+
+def test_cli_rejects_order_below_one(tmp_path):
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out), "--order", "0"])
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines()[-1] == (
+        f"electroloc: error: {SCENARIOS / 'perpendicular.yaml'}: observability.order: "
+        "the order override must be an integer >= 1, got 0"
+    )
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "block, message",
+    [("observability: {order: 0}", "observability.order: must be >= 1, got 0"),
+     ("observability: {window: 0}", "observability.window: must be >= dt (0.01 s), got 0")],
+)
+def test_bad_settings_in_the_scenario(tmp_path, block, message):
+    path = _write(tmp_path, "bad", BASE + "\n" + block + "\n")
+    with pytest.raises(ScenarioError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        load_scenario(path)
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["observability", str(path), "--out", str(out)])
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines()[-1] == f"electroloc: error: {path}: {message}"
+    assert not out.exists()
+
+
+@pytest.fixture
+def flat_installed(monkeypatch):
+    """Install FlatSensor as the sensor plugin 'flat', through a real entry point."""
+    original = plugins._entry_points
+    ep = metadata.EntryPoint(name="flat", value=f"{__name__}:FlatSensor", group=plugins.SENSOR_GROUP)
+    assert sys.modules[__name__].FlatSensor is FlatSensor
+    monkeypatch.setattr(
+        plugins, "_entry_points",
+        lambda group: [*original(group), ep] if group == plugins.SENSOR_GROUP else list(original(group)),
+    )
+    plugins.refresh()
+    yield
+    monkeypatch.undo()
+    plugins.refresh()
+
+
+def test_cli_sensor_without_alpha_fails_cleanly_and_writes_nothing(tmp_path, flat_installed):
+    text = BASE.replace("sensor: four-hemispheres", "sensor: flat").replace(
+        "noise: {I: 1.0e-8, dI_front: 1.0e-8, dI_rear: 1.0e-8}", "noise: {I: 1.0e-8}")
+    path = _write(tmp_path, "flat", text.replace("name: perpendicular", "name: flat"))
+    out = tmp_path / "out"
+    # The good scenario first: its analysis completes, yet nothing may be published.
+    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), str(path), "--out", str(out)])
+    assert res.exit_code == 2
+    assert res.output.strip().splitlines()[-1] == (
+        "electroloc: error: sensor 'flat': no channel depends on alpha, so the wall's angle is invisible "
+        "to it and its observability cannot be analysed"
+    )
+    assert not out.exists()
+    assert not list(tmp_path.glob(".out*"))
+
+
+def test_observers_on_one_sensor_share_the_analysis_under_their_own_names(tmp_path):
+    text = BASE.replace("sensor: four-hemispheres", "sensor: two-spheres").replace(
+        "noise: {I: 1.0e-8, dI_front: 1.0e-8, dI_rear: 1.0e-8}", "noise: {I: 1.0e-8}")
+    path = _write(tmp_path, "twins", text)
+    result = analyse(load_scenario(path))
+    ofk1, ofk2 = result.observers
+    assert (ofk1.observer, ofk2.observer) == ("Ofk1", "Ofk2")
+    np.testing.assert_array_equal(ofk1.ranks.rank, ofk2.ranks.rank)
+    assert (ofk2.ranks.rank == 1).all()
+    assert [p.observer for p in ofk2.pairs] == ["Ofk2"] * len(ofk1.pairs) and ofk2.pairs
+    assert [(p.t_start, p.kind) for p in ofk2.pairs] == [(p.t_start, p.kind) for p in ofk1.pairs]
