@@ -926,17 +926,27 @@ def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", tr
     inputs_now = {"V": trajectory.V, "psi_dot": trajectory.psi_dot}
     for sym in symmetries:
         for first, last in zero_runs(t, inputs_now, sym.required_zero):
-            d2, a2 = sym.map.apply(trajectory.d[first], trajectory.alpha[first])
+            d1, a1 = float(trajectory.d[first]), float(trajectory.alpha[first])
+            d2, a2 = sym.map.apply(d1, a1)
             sl = slice(first, last + 1)
             paths = WindowPaths.build(trajectory.alpha[sl] - trajectory.alpha[first], steps.at(slice(first, last)), dt)
             path1 = (trajectory.d[sl], trajectory.alpha[sl])
+            if abs(float(d2) - d1) < 1e-12 and abs(float(wrap(float(a2) - a1))) < 1e-12:
+                # The truth lies on the map's fixed line (alpha = 0 for the
+                # mirror), so T(X1) = X1. What is indistinguishable there are
+                # the neighbours either side of it (the paper's X1, X2 of
+                # Fig. 12): report the pair at alpha1 +- xi/2 instead.
+                half = 0.5 * settings.search_separation * settings.alpha_ref
+                a1 = a1 + half
+                d2, a2 = sym.map.apply(d1, a1)
+                path1 = paths.path(d1, a1)[:2]
             # The image starts at T(X1) and is driven by the same inputs.
             p2 = paths.path(float(d2), float(a2))
-            if not np.all(model.margin(p2[0], p2[1], params) > 0):
+            if not (np.all(model.margin(p2[0], p2[1], params) > 0) and np.all(model.margin(path1[0], path1[1], params) > 0)):
                 continue
             gap = output_gap(model, params, sigma, path1, p2[:2])
-            pairs.append(Pair(observer.name, float(t[first]), float(t[last]), float(trajectory.d[first]),
-                              float(wrap(trajectory.alpha[first])), float(d2), float(a2), gap, "symmetry", sym.label))
+            pairs.append(Pair(observer.name, float(t[first]), float(t[last]), d1,
+                              float(wrap(a1)), float(d2), float(a2), gap, "symmetry", sym.label))
 
     # ... and a numerical search on consecutive windows.
     pairs += search_pairs(scenario, settings, trajectory, observer.name, model, steps)

@@ -361,6 +361,11 @@ def test_mirror_pair_for_ofk1_with_psi_dot_zero(results):
         sym = [p for p in pairs if p.kind == "symmetry"]
         assert [(p.map, p.t_start, p.t_end) for p in sym] == [("alpha -> -alpha", 0.0, t_end)]
         assert all(_is_mirror(p) and p.output_gap < 1e-8 for p in sym)
+    # Perpendicular: the truth (alpha = 0) is the mirror's fixed point, so the
+    # pair reported is the paper's Fig. 12 neighbours X1, X2 at +-xi/2.
+    (fixed,) = [p for p in _observer(results["perpendicular"], "Ofk1").pairs if p.kind == "symmetry"]
+    assert (fixed.d1, fixed.d2) == (4.0, 4.0)
+    assert fixed.alpha1 == pytest.approx(0.1, abs=1e-12) and fixed.alpha2 == pytest.approx(-0.1, abs=1e-12)
     # In the diagonal test the search finds the mirror in every window, untold.
     search = [p for p in _observer(results["diagonal"], "Ofk1").pairs if p.kind == "search"]
     assert len(search) == 14 and all(_is_mirror(p) and p.output_gap < 1e-6 for p in search)
