@@ -264,7 +264,7 @@ def _positive(v: float) -> bool:
     return v > 0
 
 
-def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool, psd_ok: bool = False) -> tuple[tuple[float, ...], ...]:
+def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool) -> tuple[tuple[float, ...], ...]:
     """A ``size x size`` matrix from a nested list, or its diagonal from a flat list."""
     if not isinstance(value, list):
         raise ScenarioError(file, key, f"must be a {size}x{size} matrix (a list of rows) or a list of its {size} diagonal entries")
@@ -283,10 +283,9 @@ def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool, psd
         if not np.allclose(mat, mat.T, rtol=1e-12, atol=0.0):
             raise ScenarioError(file, key, "must be symmetric")
         eig = np.linalg.eigvalsh(mat)
-        if psd_ok:
-            if eig.min() < -1e-15 * max(1.0, abs(eig).max()):
-                raise ScenarioError(file, key, f"must be positive semi-definite (smallest eigenvalue {eig.min():.3g})")
-        elif eig.min() <= 0:
+        # Q too must be positive definite (issue #3): a filter with a
+        # singular Q can lock onto a wrong state for good; a tiny Q does not.
+        if eig.min() <= 0:
             raise ScenarioError(file, key, f"must be positive definite (smallest eigenvalue {eig.min():.3g})")
     return tuple(tuple(float(v) for v in row) for row in mat)
 
@@ -577,7 +576,7 @@ def _observer(file, i, entry, model, noise, params, margin_ok) -> ObserverSpec:
         estimates.append((d_hat, a_hat))
     m = len(model.channels)
     P0 = _matrix(file, r.key("P0"), r.raw("P0", [list(row) for row in DEFAULT_P0]), 2, covariance=True)
-    Q = _matrix(file, r.key("Q"), r.raw("Q", [list(row) for row in DEFAULT_Q]), 2, covariance=True, psd_ok=True)
+    Q = _matrix(file, r.key("Q"), r.raw("Q", [list(row) for row in DEFAULT_Q]), 2, covariance=True)
     default_R = [noise[c] ** 2 for c in model.channels]
     if not r.has("R") and min(default_R) <= 0:
         raise r.error("R", "needed: a channel's noise is 0, so the default R = diag(noise^2) is singular")

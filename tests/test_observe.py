@@ -195,7 +195,7 @@ def _set(key, value, observer=0):
     (_set("P0", [[1.0, 0.5], [0.2, 1.0]]), "observers[0].P0: must be symmetric"),
     (_set("P0", [[1.0, 2.0], [2.0, 1.0]]), "observers[0].P0: must be positive definite"),
     (_set("P0", [1.0, 1.0, 1.0]), "observers[0].P0: diagonal must have 2 entries, got 3"),
-    (_set("Q", [1.0e-4, -1.0e-4]), "observers[0].Q: must be positive semi-definite"),
+    (_set("Q", [1.0e-4, -1.0e-4]), "observers[0].Q: must be positive definite"),
     (_set("Q", [[1e-4, 0.0], [1e-3, 1e-4]]), "observers[0].Q: must be symmetric"),
     (_set("R", [1.0e-16, 1.0e-16]), "observers[0].R: diagonal must have 1 entries, got 2"),
     (_set("R", [0.0, 1e-16, 1e-16], 1), "observers[1].R: must be positive definite"),
