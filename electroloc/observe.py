@@ -86,13 +86,11 @@ def detection_start(scenario: Scenario, spec: ObserverSpec, measured: np.ndarray
     model = load_sensor(spec.sensor)
     channel = model.channels.index(model.detection)
     free = float(model.free_values(scenario.params)[channel])
-    try:
-        return np.atleast_1d(metrics.detection_index(
-            measured[..., channel], free, scenario.detection.threshold, scenario.detection.mode,
-            scenario.noise[model.detection],
-        ))
-    except ValueError as exc:
-        raise scenario.error("detection.mode", f"{exc} (sensor '{spec.sensor}', channel '{model.detection}')") from None
+    # scenario.py has already refused thresholds that cannot be decided.
+    return np.atleast_1d(metrics.detection_index(
+        measured[..., channel], free, scenario.detection.threshold, scenario.detection.mode,
+        scenario.noise[model.detection],
+    ))
 
 
 def build_filter(scenario: Scenario, spec: ObserverSpec):

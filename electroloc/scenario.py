@@ -529,6 +529,18 @@ def _build(file: str, base: Path, data: Mapping) -> Scenario:
             raise ScenarioError(file, f"observers[{i}].name", f"duplicate observer name '{observers[-1].name}'")
         seen.add(observers[-1].name)
 
+    # Detection must be decidable for every observer's sensor.
+    for i, model in enumerate(observer_models):
+        channel = model.detection
+        if detection.mode == "sigma" and noise[channel] <= 0:
+            raise detection_r.error("mode", f"'sigma' needs a non-zero noise on the detection channel '{channel}' "
+                                            f"of '{model.name}' (observers[{i}])")
+        if detection.mode == "relative":
+            free = float(model.free_values(params)[model.channels.index(channel)])
+            if free == 0:
+                raise detection_r.error("mode", f"'relative' needs a non-zero free value of the detection channel "
+                                                f"'{channel}' of '{model.name}' (observers[{i}]); use mode 'sigma'")
+
     ref_raw = top.raw("paper_reference", {})
     ref_r = _Reader(file, ref_raw, "paper_reference")
     ref_r.check_keys(sorted(seen))

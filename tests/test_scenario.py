@@ -186,6 +186,8 @@ CASES = [
     ("P0-not-pd", setter("observers.0.P0", [[1.0, 2.0], [2.0, 1.0]]), "observers[0].P0", ["must be positive definite"]),
     ("P0-zero", setter("observers.0.P0", [0.0, 1.0]), "observers[0].P0", ["must be positive definite"]),
     ("Q-negative", setter("observers.1.Q", [-1e-4, 1e-4]), "observers[1].Q", ["must be positive definite"]),
+    ("sigma-detection-zero-noise", lambda d: (d["detection"].update(mode="sigma", threshold=5.0), d["noise"].update(I=0.0),
+                                                d["observers"][0].update(R=[1e-16]), d["observers"][1].update(R=[1e-16] * 3)), "detection.mode", ["needs a non-zero noise", "'I'"]),
     ("Q-singular", setter("observers.0.Q", [0.0, 1e-4]), "observers[0].Q", ["must be positive definite", "smallest eigenvalue 0"]),
     ("Q-scalar", setter("observers.0.Q", 1e-4), "observers[0].Q", ["must be a 2x2 matrix"]),
     ("R-wrong-size", setter("observers.1.R", [1e-16]), "observers[1].R", ["diagonal must have 3 entries, got 1"]),
