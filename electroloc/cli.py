@@ -33,6 +33,68 @@ def _progress(message: str) -> None:
     click.echo(message, err=True)
 
 
+class ProgressBar:
+    """A minimal progress bar on stderr, for long Monte Carlo runs.
+
+    It draws only when the stream is a terminal, and only once the work has
+    taken longer than ``delay`` seconds, so short runs and redirected or
+    piped output stay clean. Redraws at most every 0.1 s.
+
+    Parameters
+    ----------
+    total : int
+        Units of work (filter samples).
+    label : str
+        Shown before the bar.
+    stream : file, optional
+        Default ``sys.stderr``.
+    delay : float, s
+        Time before the bar first appears.
+    clock : callable, optional
+        Seconds as a float (default ``time.monotonic``); replaceable in tests.
+    """
+
+    WIDTH = 30
+
+    def __init__(self, total: int, label: str, stream=None, delay: float = 2.0, clock=None):
+        import time
+
+        self.stream = stream if stream is not None else sys.stderr
+        self.total = max(int(total), 1)
+        self.label = label
+        self.delay = delay
+        self.clock = clock or time.monotonic
+        isatty = getattr(self.stream, "isatty", None)
+        self.enabled = bool(isatty and isatty())
+        self.start = self.clock()
+        self.done = 0
+        self.drawn_at = None
+
+    def update(self, n: int = 1) -> None:
+        """Record ``n`` more units done; redraw if due."""
+        self.done += n
+        if not self.enabled:
+            return
+        now = self.clock()
+        if now - self.start < self.delay or (self.drawn_at is not None and now - self.drawn_at < 0.1):
+            return
+        self._draw()
+        self.drawn_at = now
+
+    def _draw(self) -> None:
+        frac = min(self.done / self.total, 1.0)
+        bar = "#" * int(frac * self.WIDTH)
+        self.stream.write(f"\r{self.label} [{bar:<{self.WIDTH}}] {frac:4.0%}")
+        self.stream.flush()
+
+    def close(self) -> None:
+        """Finish the line if the bar was ever drawn."""
+        if self.drawn_at is not None:
+            self._draw()
+            self.stream.write("\n")
+            self.stream.flush()
+
+
 scenario_args = click.argument("scenarios", nargs=-1, required=True, type=click.Path(dir_okay=False, path_type=Path))
 out_option = click.option(
     "--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
@@ -125,7 +187,10 @@ def simulate(scenarios, out: Path, force: bool) -> None:
 @click.option("--observer", "observers", multiple=True, metavar="NAME",
               help="Run only this observer (repeatable); default: every observer each scenario declares.")
 @force_option
-def observe(scenarios, out: Path, observers, force: bool) -> None:
+@click.option("--runs", type=click.IntRange(min=1), default=None, metavar="N",
+              help="Monte Carlo study: N noise realisations per observer and initial estimate (an integer >= 1).")
+@click.option("--keep-runs", is_flag=True, help="With --runs: also write every run at every sample (runs.csv; large).")
+def observe(scenarios, out: Path, observers, force: bool, runs: int | None = None, keep_runs: bool = False) -> None:
     """Run the observers on simulated measurements: Table II and Figs. 8-11.
 
     Simulates each SCENARIO, runs its observers (EKF with detection gating)
@@ -133,14 +198,26 @@ def observe(scenarios, out: Path, observers, force: bool) -> None:
     observer, init, truth d and alpha, d_hat, alpha_hat, P_dd, P_da, P_aa,
     active, diverged), OUT/<name>/estimates.png, OUT/table2.csv,
     OUT/table2.md (beside the paper's values) and OUT/paths.png.
+
+    With --runs N, a Monte Carlo study instead: each observer runs from each
+    initial estimate on N noise realisations (reproducible from the
+    scenario's seed), and the command writes OUT/<name>/montecarlo.csv (one
+    row per run), OUT/<name>/consistency.csv (RMSE, ANEES and ANIS with 95%
+    chi-square bounds, and the posterior Cramer-Rao bound, per sample),
+    OUT/<name>/rmse.png, OUT/<name>/anees.png and OUT/table2_mc.csv.
     """
     from .observe import check_observer_names, observe as run_observers
     from .outputs import check_out_dir, staged_output, write_observations
     from .simulate import simulate as run
 
+    if keep_runs and runs is None:
+        raise click.UsageError("--keep-runs needs --runs N")
     check_out_dir(out, force)
     loaded = load_scenarios(scenarios)
     names = check_observer_names(loaded, observers)
+    if runs is not None:
+        _observe_monte_carlo(loaded, names, runs, keep_runs, out, force)
+        return
     results = []
     for sc in loaded:
         sim = run(sc)
@@ -148,6 +225,65 @@ def observe(scenarios, out: Path, observers, force: bool) -> None:
         results.append(run_observers(sim, names, progress=_progress))
     with staged_output(out, force) as stage:
         write_observations(results, stage)
+    _progress(f"wrote {out}")
+
+
+def _observe_monte_carlo(loaded, names, runs: int, keep_runs: bool, out: Path, force: bool) -> None:
+    """``observe --runs``: the Monte Carlo study of every scenario, then its outputs, atomically."""
+    from .montecarlo import monte_carlo, total_steps
+    from .outputs import staged_output, write_montecarlo
+    from .simulate import simulate as run
+
+    studies = []
+    for sc in loaded:
+        sim = run(sc)
+        bar = ProgressBar(total_steps(sc, names), f"{sc.name}: {runs} runs")
+        try:
+            studies.append(monte_carlo(sim, runs, names, keep_runs=keep_runs, on_step=bar.update))
+        finally:
+            bar.close()
+        _progress(f"Monte Carlo {sc.name}: {runs} runs per observer and initial estimate")
+    with staged_output(out, force) as stage:
+        write_montecarlo(studies, stage, keep_runs=keep_runs)
+    _progress(f"wrote {out}")
+
+
+@main.command()
+@scenario_args
+@out_option
+@click.option("--order", type=int, default=None, metavar="N",
+              help="Highest Lie-derivative order (>= 1); overrides each scenario's observability.order.")
+@force_option
+def observability(scenarios, out: Path, order, force: bool) -> None:
+    """Observability of (d, alpha) along each trajectory (Sec. III-C, IV-A).
+
+    For each SCENARIO and each of its observers: the rank of the scaled
+    observability matrix with its tolerance, singular values and weakest
+    direction; the windowed Fisher information and Cramer-Rao bounds; and
+    the indistinguishable state pairs (proven symmetries and a numerical
+    search). Writes OUT/<name>/observability.csv,
+    OUT/<name>/indistinguishable.csv, OUT/<name>/observability.png and
+    OUT/observability_summary.csv. See docs/observability.md.
+    """
+    from .observability import analyse, settings_for
+    from .outputs import check_out_dir, staged_output, write_observability
+
+    check_out_dir(out, force)
+    loaded = load_scenarios(scenarios)
+    for sc in loaded:
+        settings_for(sc, order)  # a bad --order fails before any work
+    results = []
+    for sc in loaded:
+        result = analyse(sc, order)
+        for ob in result.observers:
+            kinds = [p.kind for p in ob.pairs]
+            _progress(
+                f"observability {sc.name} {ob.observer}: rank {ob.ranks.rank.min()}..{ob.ranks.rank.max()}, "
+                f"{kinds.count('symmetry')} symmetry and {kinds.count('search')} search pair(s)"
+            )
+        results.append(result)
+    with staged_output(out, force) as stage:
+        write_observability(results, stage)
     _progress(f"wrote {out}")
 
 

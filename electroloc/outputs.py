@@ -147,3 +147,30 @@ def write_observability(results, folder: str | Path) -> list[Path]:
     summary = pd.concat([r.summary() for r in results], ignore_index=True)
     written.append(write_csv(summary, folder / "observability_summary.csv"))
     return written
+
+
+def write_montecarlo(studies, folder: str | Path, keep_runs: bool = False) -> list[Path]:
+    """Write ``observe --runs``'s outputs for each Monte Carlo study into ``folder``.
+
+    Per scenario: ``<name>/montecarlo.csv`` (one row per run),
+    ``<name>/consistency.csv`` (one row per sample and observer and initial
+    estimate), ``<name>/rmse.png`` (RMSE bands beside the PCRB) and
+    ``<name>/anees.png`` (ANEES in its chi-square band), and with
+    ``keep_runs`` ``<name>/runs.csv`` (every run at every sample); for all
+    of them ``table2_mc.csv``.
+    """
+    from . import plotting
+    from .montecarlo import consistency_table, montecarlo_table, runs_table, table2_mc
+
+    folder = Path(folder)
+    written = []
+    for study in studies:
+        sub = folder / study.scenario.name
+        written.append(write_csv(montecarlo_table(study), sub / "montecarlo.csv"))
+        written.append(write_csv(consistency_table(study), sub / "consistency.csv"))
+        if keep_runs:
+            written.append(write_csv(runs_table(study), sub / "runs.csv"))
+        written.append(plotting.save(plotting.rmse_figure(study), sub / "rmse.png"))
+        written.append(plotting.save(plotting.anees_figure(study), sub / "anees.png"))
+    written.append(write_csv(table2_mc(studies), folder / "table2_mc.csv"))
+    return written

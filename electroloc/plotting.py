@@ -163,3 +163,157 @@ def estimates_figure(observation):
     ax_a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.3), ncol=2, frameon=False)
     fig.tight_layout()
     return fig
+
+
+def observability_figure(result):
+    """Rank and smallest scaled singular value against time, both observers (Sec. IV-A).
+
+    The top panel is the rank of the scaled observability matrix; the bottom
+    one ``sigma_min`` (noise units, log scale) with the rank threshold
+    ``tol`` dashed. A ``sigma_min`` of exactly 0 (a structural rank drop)
+    cannot sit on a log axis and is drawn on the panel's floor. Shaded
+    spans are the windows over which indistinguishable pairs were found
+    (symmetries and search), one colour per observer.
+    """
+    plt = pyplot()
+    fig, (ax_r, ax_s) = plt.subplots(2, 1, figsize=(COLUMN_WIDTH * 1.6, 3.6), sharex=True,
+                                     gridspec_kw={"height_ratios": [1, 1.6]})
+    t = result.trajectory.t
+    positive = [ob.ranks.sigma_min[ob.ranks.sigma_min > 0] for ob in result.observers]
+    positive += [ob.ranks.tol[ob.ranks.tol > 0] for ob in result.observers]
+    lowest = min((float(p.min()) for p in positive if p.size), default=1.0)
+    floor = lowest / 10.0
+    styles = ("-", "--", ":", "-.")
+    for i, ob in enumerate(result.observers):
+        color = f"C{i}"
+        ls = styles[i % len(styles)]
+        ax_r.step(t, ob.ranks.rank, where="post", color=color, linestyle=ls, linewidth=2.2 - 0.8 * i, label=ob.observer)
+        sigma = np.where(ob.ranks.sigma_min > 0, ob.ranks.sigma_min, floor)
+        ax_s.plot(t, sigma, color=color, linestyle=ls, label=f"{ob.observer} $\\sigma_{{min}}$")
+        ax_s.plot(t, ob.ranks.tol, color=color, linestyle=(0, (2, 2)), linewidth=0.7, label=f"{ob.observer} tol")
+        # Merge overlapping windows, so that overlaps do not shade darker.
+        spans: list[list[float]] = []
+        for a, b in sorted((p.t_start, p.t_end) for p in ob.pairs):
+            if spans and a <= spans[-1][1]:
+                spans[-1][1] = max(spans[-1][1], b)
+            else:
+                spans.append([a, b])
+        for k, (a, b) in enumerate(spans):
+            for ax in (ax_r, ax_s):
+                ax.axvspan(a, b, color=color, alpha=0.12, linewidth=0,
+                           label=f"{ob.observer}: indistinguishable pair" if (k == 0 and ax is ax_s) else None)
+        if np.any(ob.ranks.sigma_min <= 0):
+            ax_s.annotate(f"{ob.observer}: $\\sigma_{{min}}$ = 0 (drawn at floor)", xy=(t[0], floor),
+                          xytext=(3, 3 + 9 * i), textcoords="offset points", fontsize=6, color=color)
+    n_state = 2
+    ax_r.set_ylim(-0.2, n_state + 0.3)
+    ax_r.set_yticks(range(n_state + 1))
+    ax_r.set_ylabel("rank")
+    ax_r.legend(loc="lower right", ncol=len(result.observers), frameon=False)
+    ax_r.set_title(f"{result.scenario.name}: observability (order {result.settings.order})")
+    ax_s.set_yscale("log")
+    ax_s.set_ylim(bottom=floor / 2)
+    ax_s.set_ylabel("$\\sigma_{min}$ (noise units)")
+    ax_s.set_xlabel("t (s)")
+    ax_s.set_xlim(t[0], t[-1])
+    ax_s.legend(loc="upper center", bbox_to_anchor=(0.5, -0.28), ncol=2, frameon=False)
+    fig.tight_layout()
+    return fig
+
+
+def _mc_series(study):
+    """(run, colour, line style, label) for each (observer, init) of a Monte Carlo study."""
+    colours = {}
+    for run in study.runs:
+        colours.setdefault(run.spec.name, f"C{len(colours)}")
+    for run in study.runs:
+        d0, a0 = run.spec.initial_estimates[run.init]
+        style = ("-",) + INIT_STYLES
+        yield (run, colours[run.spec.name], style[run.init % len(style)],
+               f"{run.spec.name} ({run.spec.filter}), init [{d0:g} m, {a0:g} rad]")
+
+
+def rmse_figure(study):
+    """Monte Carlo errors against time: RMSE of ``d`` and ``alpha`` with bands, beside the PCRB.
+
+    One colour per observer, one line style per initial estimate: the RMSE
+    over the live runs (thick), the band between the 5 % and 95 % quantiles
+    of ``|error|`` (shaded) and the square root of the PCRB (dotted, the
+    bound for the observer's model). Log scale: the errors span decades.
+
+    Parameters
+    ----------
+    study : electroloc.montecarlo.MonteCarloStudy
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        Two axes sharing the time axis: ``d`` (m) above, ``alpha`` (rad) below.
+    """
+    plt = pyplot()
+    t = study.simulation.trajectory.t
+    fig, (ax_d, ax_a) = plt.subplots(2, 1, sharex=True, figsize=(PAGE_WIDTH * 0.7, 4.4))
+    first = len(t)
+    for run, colour, style, label in _mc_series(study):
+        c = run.consistency
+        live = c.runs > 0
+        if live.any():
+            first = min(first, int(np.argmax(live)))
+        for ax, rmse, band, bound in ((ax_d, c.rmse_d, c.err_d_quantiles, run.bound.sqrt_d),
+                                      (ax_a, c.rmse_alpha, c.err_alpha_quantiles, run.bound.sqrt_alpha)):
+            ax.fill_between(t, band[:, 0], band[:, -1], color=colour, alpha=0.12, linewidth=0)
+            ax.plot(t, rmse, color=colour, linestyle=style, linewidth=1.4, label=label)
+            if run.init == 0:  # the bound does not depend on the initial estimate
+                ax.plot(t, bound, color=colour, linestyle=":", linewidth=1.0,
+                        label=f"{run.spec.name}: sqrt(PCRB)")
+    for ax in (ax_d, ax_a):
+        ax.set_yscale("log")
+    ax_d.set_ylabel(r"RMSE of $d$ (m)")
+    ax_a.set_ylabel(r"RMSE of $\alpha$ (rad)")
+    ax_a.set_xlabel("time $t$ (s)")
+    if first < len(t):
+        ax_d.set_xlim(t[max(first - 10, 0)], t[-1])
+    ax_d.set_title(f"{study.scenario.name}: {study.n_runs} Monte Carlo runs; bands 5-95 % of |error|")
+    ax_a.legend(loc="upper center", bbox_to_anchor=(0.5, -0.25), ncol=2, frameon=False)
+    fig.tight_layout()
+    return fig
+
+
+def anees_figure(study):
+    """Monte Carlo consistency against time: ANEES of each observer with its 95 % chi-square band.
+
+    A consistent filter's ANEES stays inside the band (shaded, one per
+    observer and initial estimate, in its colour); above it the filter is
+    over-confident, below it over-cautious. The dotted line is the state
+    dimension, 2, the ANEES's expected value. Log scale.
+
+    Parameters
+    ----------
+    study : electroloc.montecarlo.MonteCarloStudy
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+        One axis, ANEES (dimensionless) against time (s).
+    """
+    plt = pyplot()
+    t = study.simulation.trajectory.t
+    fig, ax = plt.subplots(figsize=(PAGE_WIDTH * 0.7, 3.0))
+    first = len(t)
+    for run, colour, style, label in _mc_series(study):
+        c = run.consistency
+        live = c.runs > 0
+        if live.any():
+            first = min(first, int(np.argmax(live)))
+        ax.fill_between(t, c.anees_lower, c.anees_upper, color=colour, alpha=0.15, linewidth=0)
+        ax.plot(t, c.anees, color=colour, linestyle=style, label=label)
+    ax.axhline(2.0, color="0.3", linestyle=":", linewidth=0.8, label="state dimension (2)")
+    ax.set_yscale("log")
+    ax.set_ylabel("ANEES")
+    ax.set_xlabel("time $t$ (s)")
+    if first < len(t):
+        ax.set_xlim(t[max(first - 10, 0)], t[-1])
+    ax.set_title(f"{study.scenario.name}: ANEES over {study.n_runs} runs, 95 % chi-square bands")
+    ax.legend(loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2, frameon=False)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,400 @@
+"""Monte Carlo studies: N noise realisations per (observer, initial estimate).
+
+For each observer of a scenario, ``N`` independent noise realisations of its
+sensor's measurements are drawn along the one true trajectory, and the
+observer's filter runs on all of them at once, as one batch of ``N`` runs
+(:func:`~electroloc.observers.base.run_filter`; no Python loop over runs),
+once per initial estimate. Every initial estimate of an observer, and every
+observer on the same sensor, sees the same ``N`` realisations (common random
+numbers), so their differences are the filters', not the noise's.
+
+Reproducibility. Run ``i``'s noise is child ``i`` of the sensor's
+``SeedSequence`` (:func:`electroloc.simulate.sensor_rng` with ``run=i``):
+its numbers depend on the seed, the sensor and ``i`` only, so they do not
+change when ``N`` grows, and the same seed and ``N`` give byte-identical
+outputs. (The nominal single realisation of ``simulate`` and ``observe`` is
+a separate stream.)
+
+Memory. Only per-sample summaries are kept while the filter runs (a
+:class:`~electroloc.consistency.ConsistencyAccumulator` and one boolean per
+run and sample for the convergence test), not every trajectory, unless
+``keep_runs`` is asked for. The measurements of one sensor, ``(T, N, m)``
+float64, are the largest array: 34 MB per 1,000 runs of the 1,401-sample,
+3-channel diagonal test.
+
+The posterior Cramer-Rao bound (:mod:`electroloc.pcrb`) of each observer is
+computed along the true trajectory with the observer's ``Q``, ``R`` and
+``P0``, starting at the detection sample of the noise-free measurements
+(the runs' own detection samples scatter around it).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable, Iterable, Sequence
+
+import numpy as np
+
+from . import metrics
+from .consistency import ConsistencyAccumulator, ConsistencySummary
+from .errors import ElectrolocError
+from .observe import build_filter, detection_start
+from .observers.base import FilterResult, run_filter
+from .pcrb import PCRB, pcrb
+from .scenario import ObserverSpec, Scenario
+from .simulate import Simulation, noise_sigmas, sensor_rng
+
+__all__ = [
+    "CONSISTENCY_COLUMNS", "MONTECARLO_COLUMNS", "TABLE2_MC_COLUMNS", "MonteCarloRun", "MonteCarloStudy",
+    "consistency_table", "monte_carlo", "montecarlo_table", "noise_realisations", "runs_table", "table2_mc",
+]
+
+MONTECARLO_COLUMNS = (
+    "observer", "init", "run", "detection_time", "convergence_time", "converged_to",
+    "final_d_err", "final_alpha_err", "diverged",
+)
+#: Quantiles of |error| kept per sample for the figures' bands.
+BAND_QUANTILES = (0.05, 0.5, 0.95)
+CONSISTENCY_COLUMNS = (
+    "t", "observer", "init", "rmse_d", "rmse_alpha", "anees", "anees_lower", "anees_upper",
+    "anis", "anis_lower", "anis_upper", "pcrb_d", "pcrb_alpha", "runs",
+    "err_d_q05", "err_d_q50", "err_d_q95", "err_alpha_q05", "err_alpha_q50", "err_alpha_q95",
+)
+TABLE2_MC_COLUMNS = (
+    "test", "observer", "filter", "init", "runs", "detection_time_median",
+    "convergence_time_median", "convergence_time_iqr", "share_true", "share_mirror", "share_none",
+    "share_diverged", "rmse_d_final", "rmse_alpha_final", "pcrb_d_final", "pcrb_alpha_final",
+    "efficiency_d", "efficiency_alpha",
+)
+
+
+@dataclass(frozen=True)
+class MonteCarloRun:
+    """One (observer, initial estimate) batch of ``N`` runs.
+
+    Attributes
+    ----------
+    spec : ObserverSpec
+        The observer.
+    init : int
+        Index of the initial estimate in ``spec.initial_estimates``.
+    per_run : dict of ndarray
+        Shape ``(N,)`` each: ``detection_time`` (s, NaN if never),
+        ``convergence_time`` (s from detection, NaN if never),
+        ``converged_to`` (``true``/``mirror``/``none``), ``final_d_err`` (m)
+        and ``final_alpha_err`` (rad, wrapped), signed estimate minus truth
+        at the last sample, and ``diverged`` (0/1).
+    consistency : ConsistencySummary
+        Per-sample RMSE, ANEES and ANIS with their bounds.
+    bound : PCRB
+        The observer's PCRB along the true trajectory.
+    result : FilterResult or None
+        Every run's estimates at every sample, with ``keep_runs`` only.
+    """
+
+    spec: ObserverSpec
+    init: int
+    per_run: dict
+    consistency: ConsistencySummary
+    bound: PCRB
+    result: FilterResult | None = None
+
+
+@dataclass(frozen=True)
+class MonteCarloStudy:
+    """What :func:`monte_carlo` returns for one scenario."""
+
+    simulation: Simulation
+    n_runs: int
+    runs: tuple[MonteCarloRun, ...]
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.simulation.scenario
+
+
+def noise_realisations(scenario: Scenario, sensor: str, clean: np.ndarray, runs: Sequence[int]) -> np.ndarray:
+    """Noisy measurements of ``sensor`` for the Monte Carlo runs ``runs``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        Gives the seed and each channel's noise standard deviation (A).
+    sensor : str
+        Plugin name (it keys the noise stream).
+    clean : ndarray, A
+        The noise-free measurements, shape ``(T, m)``.
+    runs : sequence of int
+        Run indices; run ``i`` uses child ``i`` of the sensor's SeedSequence.
+
+    Returns
+    -------
+    ndarray, A
+        Shape ``(T, len(runs), m)``.
+    """
+    clean = np.asarray(clean, dtype=np.float64)
+    T, m = clean.shape
+    from .plugins import load_sensor
+
+    sigma = noise_sigmas(scenario, load_sensor(sensor).channels)
+    y = np.empty((T, len(runs), m))
+    # One generator per run is unavoidable (that is what makes run i
+    # independent of N); each draws its whole (T, m) block at once.
+    for j, run in enumerate(runs):
+        y[:, j, :] = sensor_rng(scenario.seed, sensor, int(run)).standard_normal((T, m))
+    y *= sigma
+    y += clean[:, None, :]
+    return y
+
+
+class _StepSummary:
+    """The run_filter callback of one batch: consistency sums and the convergence test, per sample.
+
+    The errors are computed once per sample and shared by both. ``ok[k, i]``
+    is Table II's criterion (as :func:`electroloc.metrics.in_tolerance`:
+    ``|d_hat - d| <= tol_d`` and ``|wrap(alpha_hat - alpha)| <= tol_alpha``)
+    and the run is active and healthy; it feeds
+    :func:`electroloc.metrics.convergence_index` at the end.
+    """
+
+    def __init__(self, scenario: Scenario, d: np.ndarray, alpha: np.ndarray, n_runs: int, n_channels: int,
+                 on_step: Callable[[int], None] | None):
+        self.tol = scenario.convergence
+        self.d, self.alpha = d, alpha
+        self.consistency = ConsistencyAccumulator(d, alpha, n_channels, quantiles=BAND_QUANTILES)
+        self.ok = np.zeros((len(d), n_runs), dtype=bool)
+        self.ok_mirror_final = np.zeros(n_runs, dtype=bool)
+        self.diverged_final = np.zeros(n_runs, dtype=bool)
+        self.on_step = on_step
+
+    def __call__(self, k: int, state, active, diverged) -> None:
+        if self.on_step is not None:
+            self.on_step(1)
+        n_runs = self.ok.shape[1]
+        live = np.broadcast_to(np.asarray(active, dtype=bool) & ~np.asarray(diverged, dtype=bool), (n_runs,))
+        last = k == len(self.d) - 1
+        if not last and not live.any():
+            return  # before any detection: ok stays False, no statistics
+        err_d, err_alpha = self.consistency.errors(k, state)
+        self.consistency.add(k, state, live, err_d, err_alpha)
+        tol = self.tol
+        self.ok[k] = (np.abs(err_d) <= tol.tol_d) & (np.abs(err_alpha) <= tol.tol_alpha) & live
+        if last:
+            d_hat, a_hat = np.atleast_1d(state.d), np.atleast_1d(state.alpha)
+            self.ok_mirror_final = metrics.in_tolerance(
+                self.d[k], self.alpha[k], d_hat, a_hat, tol.tol_d, tol.tol_alpha, mirror=True) & live
+            self.diverged_final = np.broadcast_to(np.asarray(diverged, dtype=bool), (n_runs,)).copy()
+
+
+def _observer_batches(
+    simulation: Simulation,
+    spec: ObserverSpec,
+    y: np.ndarray,
+    keep_runs: bool,
+    on_step: Callable[[int], None] | None,
+) -> list[MonteCarloRun]:
+    sc = simulation.scenario
+    tr = simulation.trajectory
+    n_runs = y.shape[1]
+    filt = build_filter(sc, spec)
+    start = np.broadcast_to(detection_start(sc, spec, y), (n_runs,)).copy()
+    nominal_start = int(detection_start(sc, spec, simulation.measurements[spec.sensor].clean)[0])
+    P0 = spec.matrix("P0")
+    bound = pcrb(filt.sensor, tr.d, tr.alpha, filt.problem.steps, sc.dt, spec.matrix("Q"), spec.matrix("R"), P0,
+                 start=nominal_start)
+    m = len(filt.sensor.channels)
+    out = []
+    for j, init in enumerate(spec.initial_estimates):
+        x0 = np.tile(np.asarray(init, dtype=np.float64), (n_runs, 1))
+        conv = _StepSummary(sc, tr.d, tr.alpha, n_runs, m, on_step)
+        result = run_filter(filt, y, x0, P0, start, callback=conv, keep=keep_runs)
+        index = metrics.convergence_index(conv.ok, start)
+        acc = conv.consistency
+        final = acc.final
+        per_run = {
+            "detection_time": metrics.detection_time(tr.t, start),
+            "convergence_time": metrics.convergence_time(tr.t, start, index),
+            "converged_to": metrics.converged_to(conv.ok[-1], conv.ok_mirror_final),
+            "final_d_err": final["err_d"],
+            "final_alpha_err": final["err_alpha"],
+            "diverged": conv.diverged_final.astype(int),
+        }
+        out.append(MonteCarloRun(spec, j, per_run, acc.summary(), bound, result))
+    return out
+
+
+def monte_carlo(
+    simulation: Simulation,
+    n_runs: int,
+    names: Iterable[str] | None = None,
+    keep_runs: bool = False,
+    on_step: Callable[[int], None] | None = None,
+) -> MonteCarloStudy:
+    """Run every observer of the scenario (or those in ``names``) on ``n_runs`` noise realisations.
+
+    Parameters
+    ----------
+    simulation : Simulation
+        From :func:`electroloc.simulate.simulate`: the true trajectory and the
+        clean measurements.
+    n_runs : int
+        Realisations per (observer, initial estimate), ``>= 1``.
+    names : iterable of str, optional
+        Observers to run (default: all the scenario declares).
+    keep_runs : bool
+        Keep every run's estimates at every sample (memory ``T N`` x 7 floats
+        per batch) in :attr:`MonteCarloRun.result`.
+    on_step : callable, optional
+        Called with ``1`` after each filter sample of each batch, for a
+        progress display; :func:`total_steps` gives the total.
+
+    Returns
+    -------
+    MonteCarloStudy
+
+    Raises
+    ------
+    ElectrolocError
+        ``n_runs`` is not a positive integer.
+    """
+    if isinstance(n_runs, bool) or not isinstance(n_runs, (int, np.integer)) or n_runs < 1:
+        raise ElectrolocError(f"runs: the number of Monte Carlo runs must be an integer >= 1, got {n_runs!r}")
+    sc = simulation.scenario
+    wanted = None if names is None else set(names)
+    specs = [s for s in sc.observers if wanted is None or s.name in wanted]
+    batches: dict[str, list[MonteCarloRun]] = {}
+    # One sensor's realisations at a time: they are the largest array.
+    for sensor in dict.fromkeys(s.sensor for s in specs):
+        y = noise_realisations(sc, sensor, simulation.measurements[sensor].clean, range(int(n_runs)))
+        for spec in (s for s in specs if s.sensor == sensor):
+            batches[spec.name] = _observer_batches(simulation, spec, y, keep_runs, on_step)
+        del y
+    runs = tuple(run for spec in specs for run in batches[spec.name])
+    return MonteCarloStudy(simulation, int(n_runs), runs)
+
+
+def total_steps(scenario: Scenario, names: Iterable[str] | None = None) -> int:
+    """Filter samples :func:`monte_carlo` will report through ``on_step`` for ``scenario``."""
+    wanted = None if names is None else set(names)
+    batches = sum(len(s.initial_estimates) for s in scenario.observers if wanted is None or s.name in wanted)
+    return batches * (scenario.n_steps + 1)
+
+
+# ------------------------------------------------------------------- tables
+def montecarlo_table(study: MonteCarloStudy):
+    """``montecarlo.csv``: one row per (observer, init, run); times in s, errors in m and rad."""
+    import pandas as pd
+
+    frames = []
+    for run in study.runs:
+        n = len(run.per_run["detection_time"])
+        frames.append(pd.DataFrame({
+            "observer": run.spec.name, "init": run.init, "run": np.arange(n),
+            **{k: run.per_run[k] for k in MONTECARLO_COLUMNS[3:]},
+        }))
+    if not frames:
+        return pd.DataFrame(columns=list(MONTECARLO_COLUMNS))
+    return pd.concat(frames, ignore_index=True)[list(MONTECARLO_COLUMNS)]
+
+
+def consistency_table(study: MonteCarloStudy):
+    """``consistency.csv``: one row per sample and (observer, init).
+
+    ``rmse_d`` (m) and ``rmse_alpha`` (rad, wrapped errors), ``anees`` and
+    ``anis`` with their 95 % chi-square bounds, ``pcrb_d`` (m) and
+    ``pcrb_alpha`` (rad), the square roots of the PCRB's diagonal, ``runs``
+    the live runs the statistics are over, and the 5 %, 50 % and 95 %
+    quantiles of ``|error|``. Empty where no run is live yet.
+    """
+    import pandas as pd
+
+    t = study.simulation.trajectory.t
+    frames = []
+    for run in study.runs:
+        c = run.consistency
+        frames.append(pd.DataFrame({
+            "t": t, "observer": run.spec.name, "init": run.init,
+            "rmse_d": c.rmse_d, "rmse_alpha": c.rmse_alpha,
+            "anees": c.anees, "anees_lower": c.anees_lower, "anees_upper": c.anees_upper,
+            "anis": c.anis, "anis_lower": c.anis_lower, "anis_upper": c.anis_upper,
+            "pcrb_d": run.bound.sqrt_d, "pcrb_alpha": run.bound.sqrt_alpha, "runs": c.runs,
+            "err_d_q05": c.err_d_quantiles[:, 0], "err_d_q50": c.err_d_quantiles[:, 1],
+            "err_d_q95": c.err_d_quantiles[:, 2], "err_alpha_q05": c.err_alpha_quantiles[:, 0],
+            "err_alpha_q50": c.err_alpha_quantiles[:, 1], "err_alpha_q95": c.err_alpha_quantiles[:, 2],
+        }))
+    if not frames:
+        return pd.DataFrame(columns=list(CONSISTENCY_COLUMNS))
+    return pd.concat(frames, ignore_index=True)[list(CONSISTENCY_COLUMNS)]
+
+
+def table2_mc(studies: Sequence[MonteCarloStudy]):
+    """``table2_mc.csv``: Table II over the Monte Carlo runs, one row per (test, observer, init).
+
+    * ``convergence_time_median`` and ``convergence_time_iqr`` (s, the 75 %
+      minus the 25 % quantile) are over the runs that converged to the
+      truth; empty if none did;
+    * ``share_true``, ``share_mirror``, ``share_none``: fractions of the runs
+      by where they ended (``converged_to``); ``share_diverged`` the fraction
+      flagged diverged (those count as ``none``);
+    * ``rmse_d_final``, ``rmse_alpha_final``: the RMSE at the last sample
+      over the live runs; ``pcrb_d_final``, ``pcrb_alpha_final`` the PCRB's
+      square roots there;
+    * ``efficiency_d``, ``efficiency_alpha``: RMSE / sqrt(PCRB) **at the last
+      sample** (1 is the best any estimator can do; the end, where every run
+      has long been active, rather than a time average, which would mix in
+      each run's transient after detection). Runs that ended at the mirror
+      count in the RMSE, so an observer that cannot tell ``alpha`` from
+      ``-alpha`` shows it here.
+    """
+    import pandas as pd
+
+    rows = []
+    for study in studies:
+        for run in study.runs:
+            p = run.per_run
+            conv = p["convergence_time"][np.isfinite(p["convergence_time"])]
+            det = p["detection_time"][np.isfinite(p["detection_time"])]
+            q25, q50, q75 = np.quantile(conv, [0.25, 0.5, 0.75]) if conv.size else (np.nan,) * 3
+            c = run.consistency
+            rmse_d, rmse_a = c.rmse_d[-1], c.rmse_alpha[-1]
+            bound_d, bound_a = run.bound.sqrt_d[-1], run.bound.sqrt_alpha[-1]
+            to = p["converged_to"]
+            rows.append({
+                "test": study.scenario.name, "observer": run.spec.name, "filter": run.spec.filter,
+                "init": run.init, "runs": study.n_runs,
+                "detection_time_median": float(np.median(det)) if det.size else np.nan,
+                "convergence_time_median": q50, "convergence_time_iqr": q75 - q25,
+                "share_true": float(np.mean(to == metrics.TRUE)),
+                "share_mirror": float(np.mean(to == metrics.MIRROR)),
+                "share_none": float(np.mean(to == metrics.NONE)),
+                "share_diverged": float(np.mean(p["diverged"])),
+                "rmse_d_final": rmse_d, "rmse_alpha_final": rmse_a,
+                "pcrb_d_final": bound_d, "pcrb_alpha_final": bound_a,
+                "efficiency_d": rmse_d / bound_d, "efficiency_alpha": rmse_a / bound_a,
+            })
+    return pd.DataFrame(rows, columns=list(TABLE2_MC_COLUMNS))
+
+
+def runs_table(study: MonteCarloStudy):
+    """``runs.csv`` (``--keep-runs``): every run's estimate at every sample.
+
+    Columns ``t, observer, init, run, d_hat, alpha_hat, P_dd, P_da, P_aa,
+    active, diverged``; rows by observer, init, run, then time.
+    """
+    import pandas as pd
+
+    t = study.simulation.trajectory.t
+    frames = []
+    for run in study.runs:
+        res = run.result
+        if res is None:
+            raise ElectrolocError("runs_table: the study was run without keep_runs")
+        T, N = res.x.shape[:2]
+        frames.append(pd.DataFrame({
+            "t": np.tile(t, N), "observer": run.spec.name, "init": run.init, "run": np.repeat(np.arange(N), T),
+            "d_hat": res.x[:, :, 0].T.ravel(), "alpha_hat": res.x[:, :, 1].T.ravel(),
+            "P_dd": res.P[:, :, 0, 0].T.ravel(), "P_da": res.P[:, :, 0, 1].T.ravel(),
+            "P_aa": res.P[:, :, 1, 1].T.ravel(),
+            "active": res.active.T.ravel().astype(int), "diverged": res.diverged.T.ravel().astype(int),
+        }))
+    return pd.concat(frames, ignore_index=True)

@@ -1,0 +1,193 @@
+"""Monte Carlo studies (electroloc.montecarlo) and `electroloc observe --runs`."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from conftest import SCENARIOS
+from electroloc import montecarlo as mc
+from electroloc.cli import ProgressBar, main
+from electroloc.errors import ElectrolocError
+from electroloc.observe import build_filter, detection_start
+from electroloc.observers.base import run_filter
+from electroloc.scenario import load_scenario
+from electroloc.simulate import noise_sigmas, sensor_rng, simulate
+
+EKF_VS_UKF = SCENARIOS / "extra" / "ekf-vs-ukf.yaml"
+
+
+@pytest.fixture(scope="module")
+def sim():
+    return simulate(load_scenario(EKF_VS_UKF))
+
+
+def test_run_i_of_a_batch_equals_a_single_run_fed_the_same_noise_stream(sim):
+    sc = sim.scenario
+    study = mc.monte_carlo(sim, 4, keep_runs=True)
+    T = len(sim.trajectory.t)
+    for run in study.runs:
+        spec = run.spec
+        clean = sim.measurements[spec.sensor].clean
+        sigma = noise_sigmas(sc, sim.measurements[spec.sensor].channels)
+        filt = build_filter(sc, spec)
+        for i in (0, 3):
+            # The stream as the issue defines it: child i of the sensor's SeedSequence.
+            y = clean + sensor_rng(sc.seed, spec.sensor, i).standard_normal(clean.shape) * sigma
+            start = detection_start(sc, spec, y)
+            single = run_filter(filt, y, np.array([spec.initial_estimates[run.init]]), spec.matrix("P0"), start)
+            assert run.result.start[i] == single.start[0]
+            np.testing.assert_allclose(run.result.x[:, i], single.x[:, 0], rtol=1e-12, atol=0)
+            np.testing.assert_allclose(run.result.P[:, i], single.P[:, 0], rtol=1e-12, atol=0)
+            assert run.per_run["final_d_err"][i] == pytest.approx(single.x[-1, 0, 0] - sim.trajectory.d[-1], rel=1e-12)
+            assert run.result.x.shape == (T, 4, 2)
+
+
+def test_run_i_does_not_change_when_n_grows(sim):
+    small = mc.montecarlo_table(mc.monte_carlo(sim, 3))
+    large = mc.montecarlo_table(mc.monte_carlo(sim, 7))
+    assert len(small) == 3 * 4 and len(large) == 7 * 4
+    same = large[large["run"] < 3].reset_index(drop=True)
+    assert same.equals(small)
+
+
+def test_noise_realisations_are_the_sensor_streams():
+    sc = load_scenario(EKF_VS_UKF)
+    clean = np.zeros((5, 3))
+    y = mc.noise_realisations(sc, "four-hemispheres", clean, [0, 5, 2])
+    expected = sensor_rng(sc.seed, "four-hemispheres", 5).standard_normal((5, 3)) * 1e-8
+    np.testing.assert_array_equal(y[:, 1, :], expected)
+    assert not np.allclose(y[:, 0, :], y[:, 2, :])
+
+
+def test_table2_mc_golden(sim, golden):
+    study = mc.monte_carlo(sim, 20)
+    table = mc.table2_mc([study])
+    assert list(table.columns) == list(mc.TABLE2_MC_COLUMNS)
+    shares = table[["share_true", "share_mirror", "share_none"]].sum(axis=1)
+    np.testing.assert_allclose(shares, 1.0)
+    golden.check(table, "montecarlo/ekf-vs-ukf-table2_mc", default=(1e-6, 1e-12))
+
+
+def test_consistency_table_columns_and_pcrb(sim):
+    study = mc.monte_carlo(sim, 5, names=["EKF2"])
+    table = mc.consistency_table(study)
+    assert list(table.columns[:13]) == ["t", "observer", "init", "rmse_d", "rmse_alpha", "anees", "anees_lower",
+                                        "anees_upper", "anis", "anis_lower", "anis_upper", "pcrb_d", "pcrb_alpha"]
+    assert len(table) == 2 * len(sim.trajectory.t)
+    live = table[table["runs"] > 0]
+    assert (live["anees_lower"] < live["anees_upper"]).all()
+    assert table[table["runs"] == 0]["rmse_d"].isna().all()
+    # The PCRB starts at the noise-free detection sample and tightens as the robot nears the wall.
+    bound = table["pcrb_d"].dropna()
+    assert 0 < len(bound) < len(table) and bound.iloc[-1] < 0.1 * bound.iloc[0]
+
+
+@pytest.mark.parametrize("bad", [0, -1, 2.5, True])
+def test_monte_carlo_rejects_a_bad_run_count(sim, bad):
+    with pytest.raises(ElectrolocError, match="runs"):
+        mc.monte_carlo(sim, bad)
+
+
+def test_figures_have_the_expected_axes_and_lines(sim):
+    from electroloc import plotting
+
+    study = mc.monte_carlo(sim, 3)
+    fig = plotting.rmse_figure(study)
+    ax_d, ax_a = fig.axes
+    # Per (observer, init) one RMSE line, plus one PCRB line per observer.
+    assert len(ax_d.get_lines()) == 4 + 2 and len(ax_a.get_lines()) == 6
+    assert ax_d.get_yscale() == "log" and "RMSE" in ax_d.get_ylabel()
+    fig = plotting.anees_figure(study)
+    (ax,) = fig.axes
+    assert len(ax.get_lines()) == 4 + 1 and len(ax.collections) == 4  # ANEES lines, dim. line, bands
+    plotting.pyplot().close("all")
+
+
+# ------------------------------------------------------------------ the CLI
+def test_observe_runs_writes_outputs_byte_identically(tmp_path):
+    runner = CliRunner()
+    outs = []
+    for name in ("a", "b"):
+        out = tmp_path / name
+        result = runner.invoke(main, ["observe", str(EKF_VS_UKF), "--runs", "6", "--out", str(out)])
+        assert result.exit_code == 0, result.output
+        outs.append(out)
+    files = sorted(p.relative_to(outs[0]) for p in outs[0].rglob("*") if p.is_file())
+    assert [str(f) for f in files] == ["ekf-vs-ukf/anees.png", "ekf-vs-ukf/consistency.csv",
+                                       "ekf-vs-ukf/montecarlo.csv", "ekf-vs-ukf/rmse.png", "table2_mc.csv"]
+    for f in files:
+        assert (outs[0] / f).read_bytes() == (outs[1] / f).read_bytes(), f
+    import pandas as pd
+
+    table = pd.read_csv(outs[0] / "ekf-vs-ukf" / "montecarlo.csv")
+    assert list(table.columns) == list(mc.MONTECARLO_COLUMNS)
+    assert len(table) == 6 * 4
+
+
+def test_observe_keep_runs_writes_every_run(tmp_path):
+    out = tmp_path / "k"
+    result = CliRunner().invoke(main, ["observe", str(EKF_VS_UKF), "--runs", "2", "--keep-runs",
+                                       "--observer", "EKF2", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    import pandas as pd
+
+    runs = pd.read_csv(out / "ekf-vs-ukf" / "runs.csv")
+    assert len(runs) == 2 * 2 * 1401 and set(runs["observer"]) == {"EKF2"}
+
+
+@pytest.mark.parametrize("value, message", [
+    ("0", "0 is not in the range x>=1"), ("-3", "-3 is not in the range x>=1"),
+    ("2.5", "'2.5' is not a valid integer"), ("many", "'many' is not a valid integer"),
+])
+def test_observe_rejects_bad_runs_with_exit_2_and_no_output(tmp_path, value, message):
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, ["observe", str(EKF_VS_UKF), "--runs", value, "--out", str(out)])
+    assert result.exit_code == 2
+    assert "--runs" in result.output and message in result.output
+    assert not out.exists() and list(tmp_path.iterdir()) == []
+
+
+def test_keep_runs_without_runs_is_an_error(tmp_path):
+    out = tmp_path / "out"
+    result = CliRunner().invoke(main, ["observe", str(EKF_VS_UKF), "--keep-runs", "--out", str(out)])
+    assert result.exit_code == 2 and "--keep-runs needs --runs" in result.output
+    assert not out.exists()
+
+
+class _Clock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+class _Tty(io.StringIO):
+    def isatty(self):
+        return True
+
+
+def test_progress_bar_only_on_a_terminal_and_after_the_delay():
+    clock = _Clock()
+    quiet = io.StringIO()
+    bar = ProgressBar(100, "x", stream=quiet, clock=clock)
+    clock.now = 5.0
+    bar.update(50)
+    bar.close()
+    assert quiet.getvalue() == ""
+
+    tty = _Tty()
+    bar = ProgressBar(100, "run", stream=tty, clock=clock, delay=2.0)
+    clock.now = 6.0
+    bar.update(10)
+    assert tty.getvalue() == ""  # under 2 s so far
+    clock.now = 7.5
+    bar.update(40)
+    assert tty.getvalue().endswith(" 50%") and "run [" in tty.getvalue()
+    bar.update(50)
+    bar.close()
+    assert tty.getvalue().endswith("100%\n")
