@@ -254,6 +254,7 @@ def rmse_figure(study):
     t = study.simulation.trajectory.t
     fig, (ax_d, ax_a) = plt.subplots(2, 1, sharex=True, figsize=(PAGE_WIDTH * 0.7, 4.4))
     first = len(t)
+    banded = False
     for run, colour, style, label in _mc_series(study):
         c = run.consistency
         live = c.runs > 0
@@ -282,8 +283,8 @@ def rmse_figure(study):
 def anees_figure(study):
     """Monte Carlo consistency against time: ANEES of each observer with its 95 % chi-square band.
 
-    A consistent filter's ANEES stays inside the band (shaded, one per
-    observer and initial estimate, in its colour); above it the filter is
+    A consistent filter's ANEES stays inside the band (shaded grey; it
+    depends only on the number of live runs); above it the filter is
     over-confident, below it over-cautious. The dotted line is the state
     dimension, 2, the ANEES's expected value. Log scale.
 
@@ -300,13 +301,20 @@ def anees_figure(study):
     t = study.simulation.trajectory.t
     fig, ax = plt.subplots(figsize=(PAGE_WIDTH * 0.7, 3.0))
     first = len(t)
+    banded = False
     for run, colour, style, label in _mc_series(study):
         c = run.consistency
         live = c.runs > 0
         if live.any():
             first = min(first, int(np.argmax(live)))
-        ax.fill_between(t, c.anees_lower, c.anees_upper, color=colour, alpha=0.15, linewidth=0)
-        ax.plot(t, c.anees, color=colour, linestyle=style, label=label)
+        # The band depends only on how many runs are live, so it is nearly
+        # the same for every series: draw it in grey, edged, so that it
+        # stays visible at large N where it is thin on a log axis.
+        band_label = None if banded else "95 % chi-square band"
+        ax.fill_between(t, c.anees_lower, c.anees_upper, color="0.55", alpha=0.35, linewidth=0.6,
+                        edgecolor="0.35", label=band_label, zorder=1)
+        banded = True
+        ax.plot(t, c.anees, color=colour, linestyle=style, label=label, zorder=2)
     ax.axhline(2.0, color="0.3", linestyle=":", linewidth=0.8, label="state dimension (2)")
     ax.set_yscale("log")
     ax.set_ylabel("ANEES")
