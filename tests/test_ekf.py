@@ -306,3 +306,41 @@ def test_bound_sensor_matches_model():
         fd_a = (bound.measure(d, a + h) - bound.measure(d, a - h)) / (2 * h)
         np.testing.assert_allclose(J[..., 0], fd_d, rtol=1e-6, atol=1e-14)
         np.testing.assert_allclose(J[..., 1], fd_a, rtol=1e-6, atol=1e-14)
+
+
+@pytest.mark.parametrize("sensor", ["two-spheres", "four-hemispheres"])
+@pytest.mark.parametrize("sigma", [1e-8, 1e-10, 1e-12, 1e-13])
+def test_update_stays_exact_at_small_noise(sensor, sigma):
+    """The Joseph update against a 50-digit textbook update (S, Joseph form).
+
+    With one channel and small noise the textbook float expression loses
+    most of its digits (the new P is the small difference of large numbers);
+    the update must not, and P must stay positive definite.
+    """
+    import mpmath as mp
+
+    from electroloc.motion import StepInputs
+
+    params = {"conductivity": 0.01, "tension": 1.0, "radius": 0.05, "spacing": 1.0}
+    bound = load_sensor(sensor).bind(params)
+    m = len(bound.channels)
+    steps = StepInputs(*(np.zeros(3) for _ in range(6)))
+    R = np.eye(m) * sigma**2
+    ekf = EKF(FilterProblem(bound, 0.01, steps, np.eye(2) * 1e-4, R))
+    with mp.workdps(50):
+        for d, a, P in [(1.6, 1.2, [[1.0, 0.0], [0.0, 1.0]]), (1.5, 1.39, [[1e-6, 2e-7], [2e-7, 1e-6]])]:
+            out = bound.fused_scalar(d, a)
+            y = [out[j] + 3 * sigma for j in range(m)]
+            new = ekf.update(FilterState(d, a, P[0][0], P[0][1], P[1][1]), y)
+            H = mp.matrix([[out[m + 2 * j], out[m + 2 * j + 1]] for j in range(m)])
+            Pm, Rm = mp.matrix(P), mp.matrix(R.tolist())
+            S = H * Pm * H.T + Rm
+            K = Pm * H.T * S**-1
+            IKH = mp.eye(2) - K * H
+            ref = np.array((IKH * Pm * IKH.T + K * Rm * K.T).tolist(), dtype=float)
+            got = np.array([[new.P_dd, new.P_da], [new.P_da, new.P_aa]])
+            np.testing.assert_allclose(got, ref, rtol=1e-12, atol=0)
+            assert new.healthy()
+            # The innovation as the filter sees it (y - g rounds at 1e-19 A).
+            nu = mp.matrix([mp.mpf(y[j] - out[j]) for j in range(m)])
+            assert new.nis == pytest.approx(float((nu.T * S**-1 * nu)[0]), rel=1e-10)

@@ -15,23 +15,27 @@ alone, so by the angle-addition formulas the increment at any ``alpha`` is
 step of the scenario; each prediction then costs two trigonometric calls.
 This is the same RK4 step, not an approximation of it.
 
-The update uses the sensor plugin's derived Jacobian ``H``. With the state
-only 2-dimensional, it is written in the state space: with the measurements
-whitened by ``R = C C^T`` (``H~ = C^-1 H``, ``nu~ = C^-1 nu``), ``A =
-H~^T H~``, ``b = H~^T nu~`` and ``M = I + P A``,
+The update uses the sensor plugin's derived Jacobian ``H``. The
+measurements are whitened, ``R = C C^T``, ``h_j`` the rows of ``C^-1 H`` and
+``nu~ = C^-1 nu``, so that the channels are independent with unit variance
+and can be absorbed one after the other, all linearised at the prior
+estimate; that is exactly the batch update. For one channel, with
+``u = P h``, ``s = 1 + h^T u`` (its innovation variance) and ``k = u / s``,
+the Joseph form ``(I - k h^T) P (I - k h^T)^T + k k^T`` equals, entry by
+entry,
 
-    K nu    = M^-1 P b                   (the correction)
-    I - K H = M^-1
-    P+      = M^-1 (P + P A P) M^-T      (Joseph form: (I-KH) P (I-KH)^T + K R K^T)
-    NIS     = nu~^T nu~ - b^T (K nu)     (nu^T S^-1 nu, by the Woodbury identity)
+    P+ = ( P + det(P) [[h1^2, -h0 h1], [-h0 h1, h0^2]] ) / s,    det(P+) = det(P) / s
 
-so the only system solved is the 2x2 one in ``M``, in closed form. This
-equals the textbook update with ``S = H P H^T + R`` and ``solve`` (the
-tests check it to 1e-10), but costs the same for any number of channels and
-a few dozen elementwise operations per sample. ``P+`` is a congruence of
-the positive semi-definite ``P + P A P``, so it stays symmetric positive
-semi-definite whatever the rounding of the gain, which is the point of
-Joseph's form.
+(expand ``P - u u^T / s`` and collect). Written this way no entry is the
+small difference of two large numbers, which the textbook expression is
+when the noise is small (``s >> 1``); the diagonal entries and ``det`` stay
+positive, so ``P+`` stays positive definite whatever the rounding, which is
+the point of Joseph's form. The NIS is the sum over channels of ``r^2 / s``
+for the innovations ``r`` left after the channels before (the innovations
+decomposition of ``nu^T S^-1 nu``). There is no matrix to solve or invert:
+each channel costs a few dozen elementwise operations, for one run or many.
+The tests check this against the textbook update (``S``, ``solve``, Joseph)
+to 1e-10, and against a 50-digit reference at small noise.
 """
 
 from __future__ import annotations
@@ -113,49 +117,29 @@ class EKF(BatchFilter):
         nu = [y[j] - out[j] for j in range(m)]
         for j in self._angular:
             nu[j] = wrap_angle(nu[j])
-        a00 = a01 = a11 = b0 = b1 = nn = 0.0
+        p00, p01, p11 = state.P_dd, state.P_da, state.P_aa
+        det = p00 * p11 - p01 * p01
+        dx0 = dx1 = nis = 0.0
+        # The whitened channels are independent with unit variance, so they
+        # are absorbed one at a time, all linearised at the prior estimate:
+        # exactly the batch update, with no matrix to solve.
         for row in self._whiten:
-            wn = wd = wa = 0.0
+            wn = h0 = h1 = 0.0
             for j, w in row:
                 wn = wn + w * nu[j]
-                wd = wd + w * out[m + 2 * j]
-                wa = wa + w * out[m + 2 * j + 1]
-            a00 = a00 + wd * wd
-            a01 = a01 + wd * wa
-            a11 = a11 + wa * wa
-            b0 = b0 + wd * wn
-            b1 = b1 + wa * wn
-            nn = nn + wn * wn
-        p00, p01, p11 = state.P_dd, state.P_da, state.P_aa
-        # M = I + P A, and its closed-form solve.
-        m00 = 1.0 + p00 * a00 + p01 * a01
-        m01 = p00 * a01 + p01 * a11
-        m10 = p01 * a00 + p11 * a01
-        m11 = 1.0 + p01 * a01 + p11 * a11
-        det = m00 * m11 - m01 * m10
-        g00, g01, g10, g11 = m11 / det, -m01 / det, -m10 / det, m00 / det
-        pb0 = p00 * b0 + p01 * b1
-        pb1 = p01 * b0 + p11 * b1
-        dx0 = g00 * pb0 + g01 * pb1
-        dx1 = g10 * pb0 + g11 * pb1
-        # Z = P + P A P (symmetric), then P+ = G Z G^T.
-        t00 = p00 * a00 + p01 * a01  # (P A)
-        t01 = p00 * a01 + p01 * a11
-        t10 = p01 * a00 + p11 * a01
-        t11 = p01 * a01 + p11 * a11
-        z00 = p00 + t00 * p00 + t01 * p01
-        z01 = p01 + t00 * p01 + t01 * p11
-        z11 = p11 + t10 * p01 + t11 * p11
-        u00 = g00 * z00 + g01 * z01  # (G Z)
-        u01 = g00 * z01 + g01 * z11
-        u10 = g10 * z00 + g11 * z01
-        u11 = g10 * z01 + g11 * z11
+                h0 = h0 + w * out[m + 2 * j]
+                h1 = h1 + w * out[m + 2 * j + 1]
+            r = wn - (h0 * dx0 + h1 * dx1)  # innovation left after the channels before
+            u0 = p00 * h0 + p01 * h1  # P h
+            u1 = p01 * h0 + p11 * h1
+            s = 1.0 + h0 * u0 + h1 * u1  # the channel's innovation variance
+            g = r / s
+            dx0 = dx0 + u0 * g
+            dx1 = dx1 + u1 * g
+            nis = nis + r * g
+            # Joseph form (I - k h^T) P (I - k h^T)^T + k k^T, k = P h / s,
+            # written without cancellation (see the module docstring).
+            p00, p01, p11 = (p00 + det * h1 * h1) / s, (p01 - det * h0 * h1) / s, (p11 + det * h0 * h0) / s
+            det = det / s
         alpha = wrap_angle(state.alpha + dx1)
-        return FilterState(
-            self.project(state.d + dx0, alpha),
-            alpha,
-            u00 * g00 + u01 * g01,
-            u00 * g10 + u01 * g11,
-            u10 * g10 + u11 * g11,
-            nn - (b0 * dx0 + b1 * dx1),
-        )
+        return FilterState(self.project(state.d + dx0, alpha), alpha, p00, p01, p11, nis)
