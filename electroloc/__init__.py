@@ -10,14 +10,20 @@ The public API, kept small and stable (see the README):
 * :func:`simulate` -- the true trajectory and every sensor's measurements;
 * :class:`ElectrolocError` and its subclasses.
 
-Heavy modules (pandas, sympy, matplotlib) are imported only when used.
+Heavy modules (pandas, sympy, matplotlib, scipy) are imported only when used.
 """
 
 from __future__ import annotations
 
 from .errors import DomainError, ElectrolocError, OutputError, ParameterError, PluginError, ScenarioError
 from .plugins import load_sensor, sensor_names
+from .scenario import load_scenario
 from .sensor import PARAMETERS, SensorModel
+
+# Imported eagerly, not through __getattr__: the function shares its name with
+# its module, and importing the module on first use would rebind
+# ``electroloc.simulate`` to the module. simulate.py needs only numpy here.
+from .simulate import simulate
 
 __version__ = "0.1.0"
 
@@ -35,16 +41,3 @@ __all__ = [
     "sensor_names",
     "simulate",
 ]
-
-
-def __getattr__(name: str):
-    # Lazy so that `import electroloc` (and plugin discovery) stays cheap.
-    if name == "load_scenario":
-        from .scenario import load_scenario
-
-        return load_scenario
-    if name == "simulate":
-        from .simulate import simulate
-
-        return simulate
-    raise AttributeError(f"module 'electroloc' has no attribute {name!r}")

@@ -15,10 +15,12 @@ from __future__ import annotations
 
 import warnings
 from dataclasses import dataclass
-from importlib import metadata
-from typing import Any, Callable, Iterable
+from typing import TYPE_CHECKING, Any, Callable, Iterable
 
 from .errors import PluginError
+
+if TYPE_CHECKING:  # pragma: no cover
+    from importlib import metadata
 
 SENSOR_GROUP = "electroloc.sensors"
 OBSERVER_GROUP = "electroloc.observers"
@@ -59,7 +61,15 @@ class PluginInfo:
 _CACHE: dict[str, dict[str, PluginInfo]] = {}
 
 #: Replaceable in tests: returns the entry points of a group.
-_entry_points: Callable[[str], Iterable[metadata.EntryPoint]] = lambda group: metadata.entry_points(group=group)
+def _installed_entry_points(group: str) -> Iterable["metadata.EntryPoint"]:
+    # importlib.metadata costs ~40 ms to import: only when plugins are needed,
+    # not for `electroloc --help`.
+    from importlib import metadata
+
+    return metadata.entry_points(group=group)
+
+
+_entry_points: Callable[[str], Iterable["metadata.EntryPoint"]] = _installed_entry_points
 
 
 def _validate(group: str, name: str, obj: Any) -> None:
