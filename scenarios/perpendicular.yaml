@@ -25,19 +25,25 @@ noise: {I: 1.0e-8, dI_front: 1.0e-8, dI_rear: 1.0e-8}   # A
 detection: {mode: relative, threshold: 8.0e-4}
 convergence: {tol_d: 0.05, tol_alpha: 0.05}   # m, rad
 # The paper states no initial estimate for this test. We start both filters
-# 0.5 m beyond the detection distance, pointing straight at the wall.
+# 0.5 m beyond the detection distance, from two headings:
+#  - [2.5 m, 0 rad], pointing straight at the wall, presumably the paper's
+#    (it reports both observers located the wall in 0.1 s);
+#  - [2.5 m, 0.1 rad], the heading error of test 3's initial estimates.
+# Here O_fk,1's observability matrix has rank 1 (Sec. IV-A): I carries no
+# information on alpha at alpha = 0, so O_fk,1 can only keep a correct
+# heading it was given, and cannot find one it was not; O_fk,2 finds it.
 # P0: 1 m and 1 rad standard deviations, the scale of the initial errors.
 # Q: a small process-noise intensity, (0.01 m)^2/s and (0.01 rad)^2/s, for
 # the model's approximations. R defaults to diag(noise^2).
 observers:
   - name: Ofk1
     sensor: two-spheres
-    initial_estimates: [[2.5, 0.0]]
+    initial_estimates: [[2.5, 0.0], [2.5, 0.1]]
     P0: [1.0, 1.0]
     Q: [1.0e-4, 1.0e-4]
   - name: Ofk2
     sensor: four-hemispheres
-    initial_estimates: [[2.5, 0.0]]
+    initial_estimates: [[2.5, 0.0], [2.5, 0.1]]
     P0: [1.0, 1.0]
     Q: [1.0e-4, 1.0e-4]
 paper_reference:   # Table II

@@ -149,7 +149,7 @@ def test_observe_selects_observers_and_reports_never_detected(tmp_path):
     obs = observe(simulate(load_scenario(path)), ["Ofk2"])
     assert list(obs.runs) == ["Ofk2"]
     tab = table2([obs])
-    assert len(tab) == 1 and np.isnan(tab.detection_time[0]) and tab.converged_to[0] == "none"
+    assert len(tab) == 2 and tab.detection_time.isna().all() and (tab.converged_to == "none").all()
     assert not obs.runs["Ofk2"].result.active.any()
 
 
@@ -230,8 +230,9 @@ def test_observer_option_selects(tmp_path):
                                     "--observer", "Ofk1"])
     assert res.exit_code == 0, res.output
     tab = pd.read_csv(out / "table2.csv")
-    assert list(tab.observer) == ["Ofk1"] and set(pd.read_csv(out / "perpendicular" / "estimates.csv").observer) == {"Ofk1"}
+    assert list(tab.observer) == ["Ofk1", "Ofk1"] and list(tab["init"]) == [0, 1]
+    assert set(pd.read_csv(out / "perpendicular" / "estimates.csv").observer) == {"Ofk1"}
     # An existing folder is not replaced without --force.
     again = CliRunner().invoke(main, ["observe", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out)])
     assert again.exit_code == 2 and "pass --force" in again.stderr
-    assert list(pd.read_csv(out / "table2.csv").observer) == ["Ofk1"]
+    assert list(pd.read_csv(out / "table2.csv").observer) == ["Ofk1", "Ofk1"]
