@@ -32,26 +32,15 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from .motion import wrap_angle
+
 #: State dimension, the degrees of freedom of one NEES.
 STATE_DIM = 2
-TWO_PI = 2.0 * np.pi
 
 __all__ = [
     "ConsistencyAccumulator", "ConsistencySummary", "STATE_DIM", "average_with_bounds", "chi2_bounds", "nees",
-    "quantiles_along_last", "wrap_error",
+    "quantiles_along_last",
 ]
-
-
-def wrap_error(angle: np.ndarray) -> np.ndarray:
-    """Angle errors (rad) wrapped into ``[-pi, pi]``, for statistics.
-
-    ``x - 2 pi rint(x / 2 pi)``: several times faster than a floored
-    remainder on large arrays. It differs from
-    :func:`~electroloc.observers.base.wrap_angle` only in returning ``-pi``
-    for some exact odd multiples of ``pi``, which squares to the same value.
-    """
-    angle = np.asarray(angle, dtype=np.float64)
-    return angle - TWO_PI * np.rint(angle / TWO_PI)
 
 
 def quantiles_along_last(values: np.ndarray, probabilities: Sequence[float]) -> np.ndarray:
@@ -223,7 +212,7 @@ class ConsistencyAccumulator:
     def errors(self, k: int, state) -> tuple[np.ndarray, np.ndarray]:
         """Estimate minus truth at sample ``k``: ``d`` (m) and wrapped ``alpha`` (rad), shape ``(N,)``."""
         err_d = np.atleast_1d(np.asarray(state.d, dtype=np.float64)) - self.truth_d[k]
-        err_alpha = wrap_error(np.atleast_1d(np.asarray(state.alpha, dtype=np.float64)) - self.truth_alpha[k])
+        err_alpha = wrap_angle(np.atleast_1d(np.asarray(state.alpha, dtype=np.float64)) - self.truth_alpha[k])
         return err_d, err_alpha
 
     def __call__(self, k: int, state, active: Any, diverged: Any) -> None:

@@ -22,9 +22,30 @@ world direction ``psi - alpha``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_angle(angle: Any) -> Any:
+    """Wrap angles (rad) into ``(-pi, pi]``; arrays or Python floats.
+
+    ``angle - 2 pi round(angle / 2 pi)`` (round half to even), with ``-pi``
+    moved to ``pi`` so that the interval is half-open the same way for every
+    caller, and ``-0.0`` returned as ``0.0``. Angles already inside come back
+    bit for bit. The one angle wrapper of electroloc: filters, metrics,
+    statistics and the observability analysis all use it.
+    """
+    if isinstance(angle, float):
+        out = angle - TWO_PI * round(angle / TWO_PI)
+        return (out + TWO_PI if out <= -math.pi else out) + 0.0
+    a = np.asarray(angle, dtype=np.float64)
+    out = a - TWO_PI * np.rint(a / TWO_PI)
+    return np.where(out <= -math.pi, out + TWO_PI, out) + 0.0
 
 
 @dataclass(frozen=True)

@@ -75,8 +75,8 @@ from typing import TYPE_CHECKING, Any, Mapping
 import numpy as np
 
 from .errors import PluginError, ScenarioError
-from .motion import StepInputs, Trajectory, rk4_increment
-from .symmetry import INPUTS, Symmetry, find_symmetries, input_symbols, locomotion_field, wrap, zero_runs
+from .motion import StepInputs, Trajectory, rk4_increment, wrap_angle
+from .symmetry import INPUTS, Symmetry, find_symmetries, input_symbols, locomotion_field, zero_runs
 
 if TYPE_CHECKING:  # pragma: no cover
     import pandas as pd
@@ -716,7 +716,7 @@ def search_window(
                 continue
             gap = float(gap_of(y1, model.measure(d, alpha, params), sigma))
             if np.isfinite(gap) and (best is None or gap < best[2]):
-                best = (float(z[0]), float(wrap(z[1])), gap)
+                best = (float(z[0]), float(wrap_angle(z[1])), gap)
     return best
 
 
@@ -864,7 +864,7 @@ def search_pairs(
         found = search_window(model, scenario.params, sigma, x1, paths, refs,
                               settings.search_separation, settings.search_starts, d_low)
         if found is not None and found[2] <= GAP_LIMIT:
-            pairs.append(Pair(observer, float(t[first]), float(t[last]), x1[0], float(wrap(x1[1])),
+            pairs.append(Pair(observer, float(t[first]), float(t[last]), x1[0], float(wrap_angle(x1[1])),
                               found[0], found[1], found[2], "search"))
     return pairs
 
@@ -931,7 +931,7 @@ def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", tr
             sl = slice(first, last + 1)
             paths = WindowPaths.build(trajectory.alpha[sl] - trajectory.alpha[first], steps.at(slice(first, last)), dt)
             path1 = (trajectory.d[sl], trajectory.alpha[sl])
-            if abs(float(d2) - d1) < 1e-12 and abs(float(wrap(float(a2) - a1))) < 1e-12:
+            if abs(float(d2) - d1) < 1e-12 and abs(float(wrap_angle(float(a2) - a1))) < 1e-12:
                 # The truth lies on the map's fixed line (alpha = 0 for the
                 # mirror), so T(X1) = X1. What is indistinguishable there are
                 # the neighbours either side of it (the paper's X1, X2 of
@@ -946,7 +946,7 @@ def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", tr
                 continue
             gap = output_gap(model, params, sigma, path1, p2[:2])
             pairs.append(Pair(observer.name, float(t[first]), float(t[last]), d1,
-                              float(wrap(a1)), float(d2), float(a2), gap, "symmetry", sym.label))
+                              float(wrap_angle(a1)), float(d2), float(a2), gap, "symmetry", sym.label))
 
     # ... and a numerical search on consecutive windows.
     pairs += search_pairs(scenario, settings, trajectory, observer.name, model, steps)

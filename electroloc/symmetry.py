@@ -34,6 +34,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from .motion import wrap_angle
+
 if TYPE_CHECKING:  # pragma: no cover
     import sympy
 
@@ -98,14 +100,7 @@ class StateMap:
     def apply(self, d: Any, alpha: Any) -> tuple[np.ndarray, np.ndarray]:
         """The image ``(d, alpha')`` of states, with ``alpha'`` wrapped into ``(-pi, pi]`` (m, rad)."""
         a = self.sign * np.asarray(alpha, dtype=np.float64) + float(self.shift) * np.pi
-        return np.asarray(d, dtype=np.float64).copy(), wrap(a)
-
-
-def wrap(angle: Any) -> np.ndarray:
-    """Wrap angles into ``(-pi, pi]`` (rad); ``-0.0`` becomes ``0.0``."""
-    a = np.asarray(angle, dtype=np.float64)
-    out = np.pi - np.mod(np.pi - a, 2 * np.pi)
-    return out + 0.0
+        return np.asarray(d, dtype=np.float64).copy(), wrap_angle(a)
 
 
 def candidate_maps(divisions: int = DIVISIONS) -> tuple[StateMap, ...]:

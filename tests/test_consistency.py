@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import _linear
-from electroloc.consistency import ConsistencyAccumulator, chi2_bounds, nees, quantiles_along_last, wrap_error
+from electroloc.consistency import ConsistencyAccumulator, chi2_bounds, nees, quantiles_along_last
 from electroloc.observers.base import run_filter
 from electroloc.observers.ekf import EKF
 
@@ -105,8 +105,3 @@ def test_quantiles_along_last_match_numpy():
         np.testing.assert_allclose(quantiles_along_last(values, q), np.quantile(values, q, axis=-1).T, rtol=1e-12)
 
 
-def test_wrap_error_squares_like_wrap_angle():
-    from electroloc.observers.base import wrap_angle
-
-    x = np.linspace(-20, 20, 4001)
-    np.testing.assert_allclose(np.abs(wrap_error(x)), np.abs(wrap_angle(x)), atol=1e-12)

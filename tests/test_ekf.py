@@ -196,6 +196,11 @@ def test_wrap_angle():
     np.testing.assert_allclose(wrap_angle(values), expected, rtol=0, atol=1e-15)
     assert [wrap_angle(float(v)) for v in values] == pytest.approx(list(expected), abs=1e-15)
     assert np.all((wrap_angle(np.linspace(-20, 20, 1001)) > -math.pi) & (wrap_angle(np.linspace(-20, 20, 1001)) <= math.pi))
+    # Inside values come back bit for bit; -0.0 becomes 0.0; 3 pi and -3 pi go to pi.
+    inside = np.array([-3.0, -1e-300, 1.2345678901234567, 3.0])
+    assert np.array_equal(wrap_angle(inside), inside) and all(wrap_angle(float(v)) == v for v in inside)
+    assert math.copysign(1.0, wrap_angle(-0.0)) == 1.0 and math.copysign(1.0, float(wrap_angle(np.array(-0.0)))) == 1.0
+    assert wrap_angle(3 * math.pi) == pytest.approx(math.pi, abs=1e-15) and wrap_angle(-3 * math.pi) == pytest.approx(math.pi, abs=1e-15)
 
 
 def test_state_and_angular_innovation_are_wrapped():

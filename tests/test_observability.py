@@ -38,7 +38,8 @@ from electroloc.plotting import observability_figure
 from electroloc.scenario import load_scenario
 from electroloc.sensor import symbols
 from electroloc.simulate import simulate
-from electroloc.symmetry import find_symmetries, wrap, zero_runs
+from electroloc.motion import wrap_angle as wrap
+from electroloc.symmetry import find_symmetries, zero_runs
 
 from conftest import PAPER_SCENARIOS, SCENARIOS
 

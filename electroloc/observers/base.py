@@ -31,25 +31,8 @@ from typing import Any, Callable, ClassVar, Mapping
 
 import numpy as np
 
-from ..motion import StepInputs
+from ..motion import TWO_PI, StepInputs, wrap_angle  # noqa: F401  (wrap_angle re-exported)
 from ..sensor import BoundSensor
-
-TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(angle: Any) -> Any:
-    """Wrap angles (rad) into ``(-pi, pi]``; arrays or Python floats.
-
-    ``pi`` maps to ``pi`` and ``-pi`` to ``pi``, so the interval is half-open
-    the same way for every caller. Angles already inside are returned
-    unchanged, bit for bit (the modulo would round them).
-    """
-    if isinstance(angle, float):
-        return angle if -math.pi < angle <= math.pi else math.pi - (math.pi - angle) % TWO_PI
-    angle = np.asarray(angle, dtype=np.float64)
-    inside = (angle > -math.pi) & (angle <= math.pi)
-    return np.where(inside, angle, math.pi - (math.pi - angle) % TWO_PI)
-
 
 class FilterState:
     """The estimates and covariances of a batch of runs at one time.
