@@ -85,7 +85,7 @@ def detection_start(scenario: Scenario, spec: ObserverSpec, measured: np.ndarray
     """
     model = load_sensor(spec.sensor)
     channel = model.channels.index(model.detection)
-    free = float(model.free_values(scenario.params)[channel])
+    free = model.free_value(model.detection, scenario.params)
     # scenario.py has already refused thresholds that cannot be decided.
     return np.atleast_1d(metrics.detection_index(
         measured[..., channel], free, scenario.detection.threshold, scenario.detection.mode,

@@ -536,7 +536,7 @@ def _build(file: str, base: Path, data: Mapping) -> Scenario:
             raise detection_r.error("mode", f"'sigma' needs a non-zero noise on the detection channel '{channel}' "
                                             f"of '{model.name}' (observers[{i}])")
         if detection.mode == "relative":
-            free = float(model.free_values(params)[model.channels.index(channel)])
+            free = model.free_value(channel, params)
             if free == 0:
                 raise detection_r.error("mode", f"'relative' needs a non-zero free value of the detection channel "
                                                 f"'{channel}' of '{model.name}' (observers[{i}]); use mode 'sigma'")

@@ -7,7 +7,7 @@ derived from that single definition and cached per model instance:
 
 * :meth:`SensorModel.measure`, the vectorised measurement ``g(d, alpha)``;
 * :meth:`SensorModel.jacobian`, its derivative with respect to ``(d, alpha)``;
-* :meth:`SensorModel.free_values`, each channel's limit far from the wall;
+* :meth:`SensorModel.free_value`, a channel's limit far from the wall;
 * :meth:`SensorModel.margin`, the distance by which the state is inside the
   model's validity domain.
 
@@ -329,23 +329,39 @@ class SensorModel:
         return np.broadcast_to(np.asarray(self._margin_fn(d, alpha, *p), dtype=np.float64), d.shape).copy()
 
     @cached_property
-    def _free_fn(self) -> Any:
-        import sympy as sp
+    def _free_fns(self) -> dict:
+        return {}
 
-        s = symbols()
-        limits = [sp.limit(self.symbolic[c], s.d, sp.oo) for c in self.channels]
-        return sp.lambdify(s.parameters, limits, modules="numpy")
+    def _free_fn(self, channel: str) -> Any:
+        # One sympy limit per channel, taken when first asked for: the limits
+        # are slow (~0.4 s each for eq. 7), and detection needs only one.
+        if channel not in self._free_fns:
+            import sympy as sp
 
-    def free_values(self, params: Mapping[str, Any]) -> np.ndarray:
-        """Each channel's value with no wall in sight (``d -> inf``), in A.
+            s = symbols()
+            self._free_fns[channel] = sp.lambdify(s.parameters, sp.limit(self.symbolic[channel], s.d, sp.oo), modules="math")
+        return self._free_fns[channel]
+
+    def free_value(self, channel: str, params: Mapping[str, Any]) -> float:
+        """One channel's value with no wall in sight (``d -> inf``), in A.
 
         For the dipole models this is the free current
         ``I_0 = 2 pi gamma R (1 + R/L) e`` on ``I`` and zero on the
         left/right differences. Computed as a sympy limit of the channel
-        expressions, so a new plugin gets it for free.
+        expression, so a new plugin gets it for free.
+
+        Raises
+        ------
+        PluginError
+            ``channel`` is not one of the model's channels.
         """
-        p = check_params(params)
-        return np.array([float(v) for v in self._free_fn(*p)], dtype=np.float64)
+        if channel not in self.channels:
+            raise PluginError(f"sensor '{self.name}' has no channel '{channel}'; channels: {', '.join(self.channels)}")
+        return float(self._free_fn(channel)(*check_params(params)))
+
+    def free_values(self, params: Mapping[str, Any]) -> np.ndarray:
+        """Every channel's value far from the wall (A), in channel order; see :meth:`free_value`."""
+        return np.array([self.free_value(c, params) for c in self.channels], dtype=np.float64)
 
     @cached_property
     def _fused_exprs(self) -> list:

@@ -187,6 +187,9 @@ def test_far_from_the_wall_the_current_is_the_free_current(two, four):
     np.testing.assert_allclose(two.free_values(params()), [i0], rtol=1e-14)
     np.testing.assert_allclose(four.free_values(params()), [i0, 0.0, 0.0], rtol=1e-14, atol=0)
     np.testing.assert_allclose(four.free_values(params(0.02)), [free_current(0.02), 0, 0], rtol=1e-14, atol=0)
+    assert four.free_value("I", params()) == pytest.approx(i0, rel=1e-14)
+    with pytest.raises(electroloc.PluginError, match="no channel 'dI_left'"):
+        four.free_value("dI_left", params())
 
 
 def test_wall_terms_decay_like_inverse_cube_distance(four):
