@@ -251,7 +251,7 @@ def _observe_monte_carlo(loaded, names, runs: int, keep_runs: bool, out: Path, f
 @main.command()
 @scenario_args
 @out_option
-@click.option("--order", type=int, default=None, metavar="N",
+@click.option("--order", type=click.IntRange(min=1), default=None, metavar="N",
               help="Highest Lie-derivative order (>= 1); overrides each scenario's observability.order.")
 @force_option
 def observability(scenarios, out: Path, order, force: bool) -> None:

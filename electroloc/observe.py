@@ -65,10 +65,19 @@ def check_observer_names(scenarios: Sequence[Scenario], names: Iterable[str] | N
     ------
     ElectrolocError
         A name no scenario declares (the message lists those declared).
+    ScenarioError
+        A scenario would run no observer: it declares none, or none of the
+        names given.
     """
+    names = tuple(dict.fromkeys(names)) if names else None
+    for sc in scenarios:
+        if not sc.observers:
+            raise sc.error("observers", "declares no observer, so there is nothing to observe")
+        if names and not any(o.name in names for o in sc.observers):
+            raise sc.error("observers", f"declares none of the observers asked for ({', '.join(names)}); "
+                                        f"it declares {', '.join(o.name for o in sc.observers)}")
     if not names:
         return None
-    names = tuple(dict.fromkeys(names))
     declared = list(dict.fromkeys(o.name for sc in scenarios for o in sc.observers))
     unknown = [n for n in names if n not in declared]
     if unknown:

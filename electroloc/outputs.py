@@ -22,18 +22,43 @@ FLOAT_FORMAT = "%.12g"
 
 
 def check_out_dir(out: str | Path, force: bool) -> Path:
-    """Refuse an existing non-empty folder unless ``force``; return ``out`` as a Path."""
+    """Check that ``out`` can be (re)placed, before any work is done; return it as a Path.
+
+    Refused: an existing non-empty folder without ``force``; something that
+    is not a folder; the current folder or one containing it (replacing it
+    would pull the ground from under the run); a path whose nearest existing
+    parent is not a writable folder.
+
+    Raises
+    ------
+    OutputError
+    """
     out = Path(out)
+    here = Path.cwd().resolve()
+    target = out.resolve()
+    if target == here or target in here.parents:
+        raise OutputError(f"{out}: is the current folder or contains it; name a new subfolder, e.g. results/")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not force:
         raise OutputError(f"{out}: folder exists and is not empty; pass --force to replace it")
+    parent = target.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise OutputError(f"{out}: cannot be created: {parent} is not a folder")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise OutputError(f"{out}: cannot be created: no write permission in {parent}")
     return out
 
 
 @contextlib.contextmanager
 def staged_output(out: str | Path, force: bool = False) -> Iterator[Path]:
     """Yield a temporary folder; on success it replaces ``out`` in one rename.
+
+    The temporary folder sits beside ``out`` (same file system, so the
+    rename is atomic). If anything fails, it is removed and an earlier
+    ``out`` is left as it was.
 
     Parameters
     ----------
@@ -45,23 +70,35 @@ def staged_output(out: str | Path, force: bool = False) -> Iterator[Path]:
     Raises
     ------
     OutputError
-        ``out`` exists, is not empty and ``force`` is false.
+        See :func:`check_out_dir`; or the file system refused a step.
     """
     out = check_out_dir(out, force)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    stage = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    target = out.resolve()
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+    except OSError as exc:
+        raise OutputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
     try:
         yield stage
+        os.chmod(stage, 0o755)
+        old = None
+        if target.exists():
+            old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+            os.rmdir(old)
+            os.replace(target, old)
+        try:
+            os.replace(stage, target)
+        except OSError:
+            if old is not None:  # put the earlier result back
+                os.replace(old, target)
+            raise
+    except OSError as exc:
+        shutil.rmtree(stage, ignore_errors=True)
+        raise OutputError(f"{out}: cannot write the results: {exc.strerror or exc}") from None
     except BaseException:
         shutil.rmtree(stage, ignore_errors=True)
         raise
-    os.chmod(stage, 0o755)
-    old = None
-    if out.exists():
-        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
-        os.rmdir(old)
-        os.replace(out, old)
-    os.replace(stage, out)
     if old is not None:
         shutil.rmtree(old, ignore_errors=True)
 

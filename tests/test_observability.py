@@ -483,10 +483,9 @@ def test_cli_rejects_order_below_one(tmp_path):
     out = tmp_path / "out"
     res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out), "--order", "0"])
     assert res.exit_code == 2
-    assert res.output.strip().splitlines()[-1] == (
-        f"electroloc: error: {SCENARIOS / 'perpendicular.yaml'}: observability.order: "
-        "the order override must be an integer >= 1, got 0"
-    )
+    # A command-line value is reported as the option, not as a file's key.
+    assert "Invalid value for '--order': 0 is not in the range x>=1" in res.output
+    assert "perpendicular.yaml" not in res.output and "Traceback" not in res.output
     assert not out.exists()
 
 

@@ -236,3 +236,32 @@ def test_observer_option_selects(tmp_path):
     again = CliRunner().invoke(main, ["observe", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out)])
     assert again.exit_code == 2 and "pass --force" in again.stderr
     assert list(pd.read_csv(out / "table2.csv").observer) == ["Ofk1", "Ofk1"]
+
+
+def test_observe_refuses_a_scenario_with_nothing_to_observe(tmp_path):
+    data = yaml.safe_load((SCENARIOS / "perpendicular.yaml").read_text())
+    data.pop("observers")
+    data.pop("paper_reference")
+    data["sensors"] = ["two-spheres"]
+    path = tmp_path / "none.yaml"
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["observe", str(path), "--out", str(out)])
+    assert res.exit_code == 2
+    assert res.stderr.strip() == f"electroloc: error: {path}: observers: declares no observer, so there is nothing to observe"
+    assert not out.exists()
+
+
+def test_observe_refuses_when_an_observer_filter_leaves_a_scenario_empty(tmp_path):
+    data = yaml.safe_load((SCENARIOS / "diagonal.yaml").read_text())
+    data["name"] = "diagonal-ofk2-only"
+    data["observers"] = [o for o in data["observers"] if o["name"] == "Ofk2"]
+    data["paper_reference"].pop("Ofk1")
+    path = tmp_path / "only2.yaml"
+    path.write_text(yaml.safe_dump(data))
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["observe", str(SCENARIOS / "perpendicular.yaml"), str(path), "--out", str(out), "--observer", "Ofk1"])
+    assert res.exit_code == 2
+    assert res.stderr.strip() == (f"electroloc: error: {path}: observers: declares none of the observers asked for (Ofk1); "
+                                  "it declares Ofk2")
+    assert not out.exists()

@@ -1,0 +1,59 @@
+"""Output folders: refused before any work, never a traceback, never partial output."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+from click.testing import CliRunner
+
+from conftest import SCENARIOS
+from electroloc.cli import main
+from electroloc.errors import OutputError
+from electroloc.outputs import staged_output
+
+PERPENDICULAR = str(SCENARIOS / "perpendicular.yaml")
+
+
+def _run(args):
+    return CliRunner().invoke(main, args)
+
+
+@pytest.mark.parametrize("command", ["simulate", "observe", "observability"])
+def test_current_folder_is_refused_even_with_force(tmp_path, monkeypatch, command):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "keep.txt").write_text("mine")
+    for out in (".", str(tmp_path), str(tmp_path.parent)):
+        res = _run([command, PERPENDICULAR, "--out", out, "--force"])
+        assert res.exit_code == 2, res.output
+        assert "is the current folder or contains it" in res.stderr and "Traceback" not in res.output
+    assert sorted(os.listdir(tmp_path)) == ["keep.txt"]  # no staging folder left behind
+
+
+def test_parent_that_is_a_file_is_refused_before_simulating(tmp_path):
+    (tmp_path / "afile").write_text("")
+    res = _run(["simulate", PERPENDICULAR, "--out", str(tmp_path / "afile" / "sub")])
+    assert res.exit_code == 2
+    assert res.stderr.strip() == f"electroloc: error: {tmp_path / 'afile' / 'sub'}: cannot be created: {tmp_path / 'afile'} is not a folder"
+    assert "simulated" not in res.stderr  # refused before any work
+
+
+def test_failed_rename_keeps_the_earlier_result(tmp_path, monkeypatch):
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "old.csv").write_text("earlier result")
+    real_replace = os.replace
+    calls = []
+
+    def flaky(src, dst):
+        calls.append((src, dst))
+        if len(calls) == 2:  # the stage onto out, after out was moved aside
+            raise OSError(28, "No space left on device")
+        return real_replace(src, dst)
+
+    monkeypatch.setattr(os, "replace", flaky)
+    with pytest.raises(OutputError, match="cannot write the results: No space left on device"):
+        with staged_output(out, force=True) as stage:
+            (stage / "new.csv").write_text("new")
+    assert (out / "old.csv").read_text() == "earlier result"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
