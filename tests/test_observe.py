@@ -243,6 +243,7 @@ def test_observe_refuses_a_scenario_with_nothing_to_observe(tmp_path):
     data.pop("observers")
     data.pop("paper_reference")
     data["sensors"] = ["two-spheres"]
+    data["noise"] = {"I": 1.0e-8}
     path = tmp_path / "none.yaml"
     path.write_text(yaml.safe_dump(data))
     out = tmp_path / "out"
