@@ -203,13 +203,17 @@ class _Reader:
                 raise ScenarioError(self.file, self.key(k), f"unknown key '{k}'{hint}")
 
     def has(self, name: str) -> bool:
-        return name in self.data and self.data[name] is not None
+        return name in self.data
 
     def raw(self, name: str, default: Any = ...) -> Any:
         if not self.has(name):
             if default is ...:
                 raise self.error(name, "missing required key")
             return default
+        if self.data[name] is None:
+            # A half-typed value ("conductivity:") must not run on a default.
+            hint = "give a value" if default is ... else "give a value, or remove the key to use the default"
+            raise self.error(name, f"has no value; {hint}")
         return self.data[name]
 
     def number(self, name: str, default: Any = ..., *, check: Callable[[float], bool] | None = None, what: str = "") -> float:
@@ -356,6 +360,40 @@ def _inputs_from_csv(file: str, key: str, base: Path, name: Any, duration: float
     )
 
 
+class _DuplicateKey(Exception):
+    def __init__(self, key: Any, line: int, first: int):
+        self.key, self.line, self.first = str(key), line, first
+
+
+_LOADER = None
+
+
+def _strict_loader():
+    """yaml.SafeLoader that refuses a key given twice in one mapping."""
+    global _LOADER
+    if _LOADER is None:
+        import yaml
+
+        class StrictLoader(yaml.SafeLoader):
+            pass
+
+        def mapping(loader, node, deep=False):
+            seen: dict = {}
+            for key_node, _ in node.value:
+                key = loader.construct_object(key_node, deep=deep)
+                try:
+                    if key in seen:
+                        raise _DuplicateKey(key, key_node.start_mark.line + 1, seen[key])
+                    seen[key] = key_node.start_mark.line + 1
+                except TypeError:  # an unhashable key; the reader reports it
+                    pass
+            return yaml.SafeLoader.construct_mapping(loader, node, deep=deep)
+
+        StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, mapping)
+        _LOADER = StrictLoader
+    return _LOADER
+
+
 TOP_KEYS = (
     "name", "description", "duration", "dt", "seed",
     *(p.key for p in PARAMETERS),
@@ -396,7 +434,10 @@ def load_scenario(path: str | Path) -> Scenario:
     except (OSError, UnicodeDecodeError) as exc:
         raise ScenarioError(file, None, f"cannot read: {exc}") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_strict_loader())
+    except _DuplicateKey as exc:
+        raise ScenarioError(file, exc.key, f"duplicate key at line {exc.line} (first given at line {exc.first}); "
+                                           "YAML would silently keep the last one") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""

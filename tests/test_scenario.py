@@ -267,6 +267,29 @@ def test_yaml_syntax_error(tmp_path):
     assert line.count("\n") == 0
 
 
+def test_duplicate_key_is_refused(tmp_path):
+    text = (SCENARIOS / "perpendicular.yaml").read_text(encoding="utf-8")
+    assert "\ndt: 0.01" in text
+    path = tmp_path / "twice.yaml"
+    path.write_text(text.replace("\ndt: 0.01", "\ndt: 0.01\ndt: 0.02", 1), encoding="utf-8")
+    first = text[: text.index("\ndt: 0.01")].count("\n") + 2
+    assert_refused(tmp_path, path, "dt", f"duplicate key at line {first + 1} (first given at line {first})")
+    nested = tmp_path / "nested.yaml"
+    nested.write_text(text.replace("state: {d: 4.0, alpha: 0.0}", "state: {d: 4.0, alpha: 0.0, d: 3.0}"), encoding="utf-8")
+    assert_refused(tmp_path, nested, "d", "duplicate key")
+
+
+@pytest.mark.parametrize("key, line", [("conductivity", "conductivity: 0.01"), ("duration", "duration: 3.4")])
+def test_key_without_value_is_refused(tmp_path, key, line):
+    text = (SCENARIOS / "perpendicular.yaml").read_text(encoding="utf-8")
+    start = text.index("\n" + line) + 1
+    end = text.index("\n", start)
+    path = tmp_path / "novalue.yaml"
+    path.write_text(text[:start] + f"{key}:" + text[end:], encoding="utf-8")
+    hint = "remove the key to use the default" if key == "conductivity" else "give a value"
+    assert_refused(tmp_path, path, key, "has no value", hint)
+
+
 def test_missing_file(tmp_path):
     assert_refused(tmp_path, tmp_path / "nowhere.yaml", None, "file not found")
 
