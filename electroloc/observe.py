@@ -16,7 +16,7 @@ import numpy as np
 
 from . import metrics
 from .errors import ElectrolocError
-from .motion import StepInputs
+from .motion import StepInputs, wrap_angle
 from .observers.base import FilterProblem, FilterResult, run_filter
 from .plugins import load_observer, load_sensor
 from .scenario import ObserverSpec, Scenario
@@ -156,7 +156,9 @@ def estimates_table(observation: Observation):
     """``estimates.csv`` as a DataFrame, rows by observer, then initial estimate, then time.
 
     Columns ``t`` (s), ``observer``, ``init`` (0-based), the truth ``d`` (m)
-    and ``alpha`` (rad), ``d_hat``, ``alpha_hat`` (wrapped into ``(-pi, pi]``),
+    and ``alpha`` (rad), ``d_hat``, ``alpha_hat`` (both angles wrapped into
+    ``(-pi, pi]``, so they compare directly; trajectory.csv keeps the
+    continuous, unwrapped ``alpha``),
     ``P_dd`` (m^2), ``P_da`` (m rad), ``P_aa`` (rad^2), and the flags
     ``active`` (detection latched) and ``diverged`` as 0/1.
     """
@@ -168,7 +170,7 @@ def estimates_table(observation: Observation):
         res = run.result
         for i in range(res.x.shape[1]):
             frames.append(pd.DataFrame({
-                "t": tr.t, "observer": name, "init": i, "d": tr.d, "alpha": tr.alpha,
+                "t": tr.t, "observer": name, "init": i, "d": tr.d, "alpha": wrap_angle(tr.alpha),
                 "d_hat": res.x[:, i, 0], "alpha_hat": res.x[:, i, 1],
                 "P_dd": res.P[:, i, 0, 0], "P_da": res.P[:, i, 0, 1], "P_aa": res.P[:, i, 1, 1],
                 "active": res.active[:, i].astype(int), "diverged": res.diverged[:, i].astype(int),

@@ -107,6 +107,10 @@ def write_csv(frame, path: str | Path) -> Path:
     """Write a DataFrame as CSV with the project's fixed float format (byte-stable)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    floats = frame.select_dtypes(include="float").columns
+    if len(floats):
+        frame = frame.copy()
+        frame[floats] = frame[floats] + 0.0  # -0.0 + 0.0 is 0.0: no "-0" in the tables
     frame.to_csv(path, index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
     return path
 

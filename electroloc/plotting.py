@@ -113,6 +113,16 @@ def paths_figure(simulations: Sequence):
 INIT_STYLES = ("--", ":", "-.", (0, (5, 1, 1, 1)))
 
 
+def _angle_line(alpha: np.ndarray) -> np.ndarray:
+    """``alpha`` wrapped into ``(-pi, pi]``, with a gap (NaN) where it wraps, for plotting."""
+    from .motion import wrap_angle
+
+    wrapped = np.array(wrap_angle(alpha), dtype=np.float64)
+    jumps = np.flatnonzero(np.abs(np.diff(wrapped)) > np.pi)
+    wrapped[jumps + 1] = np.nan
+    return wrapped
+
+
 def estimates_figure(observation):
     """Figs. 9-11: ``d`` and ``alpha`` against time, the truth and every estimate.
 
@@ -137,16 +147,17 @@ def estimates_figure(observation):
     sc = observation.scenario
     fig, (ax_d, ax_a) = plt.subplots(2, 1, sharex=True, figsize=(PAGE_WIDTH * 0.7, 4.2))
     ax_d.plot(tr.t, tr.d, color="k", linewidth=1.6, label="truth")
-    ax_a.plot(tr.t, tr.alpha, color="k", linewidth=1.6, label="truth")
+    # Truth, mirror and estimates all wrapped into (-pi, pi], as in estimates.csv.
+    ax_a.plot(tr.t, _angle_line(tr.alpha), color="k", linewidth=1.6, label="truth")
     if np.max(np.abs(tr.alpha)) > sc.convergence.tol_alpha:
-        ax_a.plot(tr.t, -tr.alpha, color="0.6", linewidth=0.8, label=r"mirror $-\alpha$")
+        ax_a.plot(tr.t, _angle_line(-tr.alpha), color="0.6", linewidth=0.8, label=r"mirror $-\alpha$")
     for n, (name, run) in enumerate(observation.runs.items()):
         color = f"C{n}"
         for i, (d0, a0) in enumerate(run.spec.initial_estimates):
             style = INIT_STYLES[i % len(INIT_STYLES)]
             label = f"{name}, init [{d0:g} m, {a0:g} rad]"
             ax_d.plot(tr.t, run.result.x[:, i, 0], color=color, linestyle=style, label=label)
-            ax_a.plot(tr.t, run.result.x[:, i, 1], color=color, linestyle=style, label=label)
+            ax_a.plot(tr.t, _angle_line(run.result.x[:, i, 1]), color=color, linestyle=style, label=label)
         when = detection_time(tr.t, run.start[0])
         if np.isfinite(when):
             for ax in (ax_d, ax_a):

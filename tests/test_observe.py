@@ -13,7 +13,7 @@ from click.testing import CliRunner
 from conftest import PAPER_SCENARIOS, SCENARIOS
 from electroloc import metrics
 from electroloc.cli import main
-from electroloc.observe import observe, table2
+from electroloc.observe import estimates_table, observe, table2
 from electroloc.scenario import load_scenario
 from electroloc.simulate import simulate
 
@@ -266,3 +266,23 @@ def test_observe_refuses_when_an_observer_filter_leaves_a_scenario_empty(tmp_pat
     assert res.stderr.strip() == (f"electroloc: error: {path}: observers: declares none of the observers asked for (Ofk1); "
                                   "it declares Ofk2")
     assert not out.exists()
+
+
+def test_estimates_compare_wrapped_angles_when_the_robot_circles(tmp_path):
+    """A robot turning on the spot-ish: true alpha grows past pi; the table and figure wrap it like alpha_hat."""
+    from electroloc import plotting
+
+    data = yaml.safe_load((SCENARIOS / "perpendicular.yaml").read_text())
+    data.update(duration=10.0, state={"d": 1.8, "alpha": 0.0}, inputs={"V": 0.2, "psi_dot": 1.0})
+    data["pose"] = {"x": 0.0, "y": 1.8, "psi": -math.pi / 2}
+    path = tmp_path / "circle.yaml"
+    path.write_text(yaml.safe_dump(data))
+    obs = observe(simulate(load_scenario(path)))
+    tab = estimates_table(obs)
+    assert obs.simulation.trajectory.alpha.max() > 9.0  # unwrapped in the trajectory
+    assert tab.alpha.max() <= math.pi and tab.alpha.min() > -math.pi
+    np.testing.assert_allclose(np.cos(tab.alpha[(tab.observer == "Ofk1") & (tab["init"] == 0)]), np.cos(obs.simulation.trajectory.alpha))
+    fig = plotting.estimates_figure(obs)
+    truth = fig.axes[1].get_lines()[0].get_ydata()
+    assert np.nanmax(np.abs(truth)) <= math.pi and np.isnan(truth).sum() >= 1  # broken where it wraps
+    plotting.pyplot().close(fig)

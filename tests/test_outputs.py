@@ -57,3 +57,12 @@ def test_failed_rename_keeps_the_earlier_result(tmp_path, monkeypatch):
             (stage / "new.csv").write_text("new")
     assert (out / "old.csv").read_text() == "earlier result"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+
+
+def test_csv_has_no_negative_zero(tmp_path):
+    import pandas as pd
+
+    from electroloc.outputs import write_csv
+
+    write_csv(pd.DataFrame({"t": [0.0, 1.0], "x": [-0.0, -1e-300], "name": ["a", "b"]}), tmp_path / "z.csv")
+    assert (tmp_path / "z.csv").read_text() == "t,x,name\n0,0,a\n1,-1e-300,b\n"
