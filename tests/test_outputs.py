@@ -66,3 +66,23 @@ def test_csv_has_no_negative_zero(tmp_path):
 
     write_csv(pd.DataFrame({"t": [0.0, 1.0], "x": [-0.0, -1e-300], "name": ["a", "b"]}), tmp_path / "z.csv")
     assert (tmp_path / "z.csv").read_text() == "t,x,name\n0,0,a\n1,-1e-300,b\n"
+
+
+def test_fast_csv_path_is_byte_identical_to_pandas(tmp_path):
+    import numpy as np
+    import pandas as pd
+
+    from electroloc.outputs import FLOAT_FORMAT, write_csv
+
+    rng = np.random.default_rng(7)
+    frame = pd.DataFrame({
+        "t": np.arange(1000) * 0.01,
+        "I": 3.3e-3 + 1e-8 * rng.standard_normal(1000),
+        "tiny": 1e-300 * rng.standard_normal(1000),
+        "big": 1e12 * rng.standard_normal(1000),
+        "n": np.arange(1000, dtype=np.int64) - 500,
+        "flag": (np.arange(1000) % 2).astype(int),
+    })
+    write_csv(frame, tmp_path / "fast.csv")
+    frame.to_csv(tmp_path / "pandas.csv", index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
+    assert (tmp_path / "fast.csv").read_bytes() == (tmp_path / "pandas.csv").read_bytes()
