@@ -172,6 +172,39 @@ def test_ekf_matches_textbook_ekf_on_the_nonlinear_model(diagonal):
         np.testing.assert_allclose(res.P[k - k0, 0], P, rtol=1e-8, atol=1e-18)
 
 
+def test_textbook_ekf_also_ends_ofk1_at_the_mirror_from_plus_point_one(diagonal):
+    """The diagonal test's pairing (init +0.1 -> mirror, -0.1 -> truth) is the EKF's, not our update's.
+
+    A textbook EKF (S, solve, Joseph form), written here, on the same noisy
+    current from detection to the end, ends where ours does.
+    """
+    sc, sim = diagonal
+    spec = sc.observers[0]  # Ofk1, two-spheres
+    model = load_sensor(spec.sensor)
+    problem = _problem(sc, spec)
+    y = sim.measurements[spec.sensor].noisy
+    k0 = 830  # detection at t = 8.30 s
+    true_alpha = sim.trajectory.alpha[-1]
+    for init, expected in ((0, -true_alpha), (1, true_alpha)):
+        x, P = np.array(spec.initial_estimates[init]), spec.matrix("P0")
+        for k in range(k0, len(y)):
+            if k > k0:
+                dd, da, f = rk4_increment(np.array(x[1]), problem.steps.at(k - 1), sc.dt)
+                x = np.array([x[0] + dd, wrap_angle(x[1] + da)])
+                F = np.array([[1.0, f], [0.0, 1.0]])
+                P = F @ P @ F.T + problem.Q * sc.dt
+            h, H = model.measure(*x, sc.params), model.jacobian(*x, sc.params)
+            S = H @ P @ H.T + problem.R
+            K = np.linalg.solve(S, H @ P).T
+            x = x + K @ (y[k] - h)
+            x[1] = wrap_angle(x[1])
+            IKH = np.eye(2) - K @ H
+            P = IKH @ P @ IKH.T + K @ problem.R @ K.T
+        ours = run_filter(EKF(problem), y[k0:], np.array(spec.initial_estimates[init])[None], spec.matrix("P0"), np.array([0]))
+        assert abs(wrap_angle(x[1] - expected)) < sc.convergence.tol_alpha
+        np.testing.assert_allclose(ours.x[-1, 0], x, rtol=1e-6, atol=1e-9)
+
+
 def test_batch_run_equals_single_runs(diagonal):
     """Run i of a batch (numpy) equals a single run (floats, math) fed the same data, starts staggered."""
     sc, sim = diagonal
