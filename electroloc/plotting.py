@@ -73,7 +73,7 @@ def draw_path(ax, simulation, color: str = "C0", label: str | None = None) -> No
     centre = 0.5 * (along.max() + along.min())
     span = np.array([centre - half, centre + half])
     ax.plot(px + span * tangent[0], py + span * tangent[1], color="0.2", linewidth=2.5, zorder=2)
-    off = 0.06 * max(2 * half, depth)  # hatched band behind the wall, scaled to the panel
+    off = 0.06 * depth  # hatched band behind the wall, scaled to the approach
     ax.fill(
         [*(px + span * tangent[0]), *(px + span[::-1] * tangent[0] + off * np.cos(n))],
         [*(py + span * tangent[1]), *(py + span[::-1] * tangent[1] + off * np.sin(n))],
@@ -88,24 +88,61 @@ def draw_path(ax, simulation, color: str = "C0", label: str | None = None) -> No
 
 
 def path_figure(simulation):
-    """One scenario's path (Fig. 8 style)."""
-    plt = pyplot()
-    fig, ax = plt.subplots(figsize=(COLUMN_WIDTH, COLUMN_WIDTH))
-    draw_path(ax, simulation)
-    ax.set_title(f"{simulation.scenario.name}: path of the dipole")
+    """One scenario's path (Fig. 8 style): equal axes, cropped to the path."""
+    fig = paths_figure([simulation])
+    fig.axes[0].set_title(f"{simulation.scenario.name}: path of the dipole")
     return fig
 
 
-def paths_figure(simulations: Sequence):
-    """All scenarios' paths side by side, one panel each (Fig. 8)."""
+def _panel_extent(simulation, margin: float = 0.25) -> tuple[float, float, float, float]:
+    """Data extent (m) of a path panel: what :func:`draw_path` draws, plus a margin."""
     plt = pyplot()
-    n = len(simulations)
-    fig, axes = plt.subplots(1, n, figsize=(min(PAGE_WIDTH, 2.6 * n), 2.8), squeeze=False)
-    for i, (ax, sim) in enumerate(zip(axes[0], simulations)):
+    scratch = plt.figure()
+    try:
+        ax = scratch.add_subplot()
+        draw_path(ax, simulation)
+        (x0, y0), (x1, y1) = ax.dataLim.get_points()
+    finally:
+        plt.close(scratch)
+    return x0 - margin, x1 + margin, y0 - margin, y1 + margin
+
+
+def paths_figure(simulations: Sequence):
+    """All scenarios' paths, one panel each, to one scale (Fig. 8).
+
+    Every panel has equal axes (angles are true) and is cropped to its path.
+    Wide panels (long runs along the wall) are stacked on the left, the
+    others (head-on approaches) stand to their right at the full height, so
+    that no panel is mostly empty. Panels are lettered in the order given.
+    """
+    plt = pyplot()
+    extents = [_panel_extent(sim) for sim in simulations]
+    aspects = [(x1 - x0) / (y1 - y0) for x0, x1, y0, y1 in extents]
+    wide = [i for i, a in enumerate(aspects) if a > 1.5]
+    tall = [i for i, a in enumerate(aspects) if a <= 1.5]
+    # Column widths so that every panel fills its cell at equal axes: the
+    # stack's height is sum(w / a_i) for width w; a tall panel j spanning that
+    # height is height * a_j wide.
+    stack = sum(1.0 / aspects[i] for i in wide) if wide else 0.0
+    columns = ([1.0] if wide else []) + [aspects[j] * (stack if wide else 1.0) for j in tall]
+    scale = (PAGE_WIDTH - 0.4 * len(columns)) / sum(columns)
+    height = max(scale * (stack if wide else 1.0), 1.2) + 0.6
+    fig = plt.figure(figsize=(PAGE_WIDTH, height + 0.5), layout="constrained")
+    grid = fig.add_gridspec(max(len(wide), 1), len(columns), width_ratios=columns,
+                            height_ratios=[1.0 / aspects[i] for i in wide] if wide else [1.0])
+    cells = {i: grid[row, 0] for row, i in enumerate(wide)}
+    cells.update({j: grid[:, col + (1 if wide else 0)] for col, j in enumerate(tall)})
+    for i, sim in enumerate(simulations):
+        ax = fig.add_subplot(cells[i])
         draw_path(ax, sim, color=f"C{i}")
+        x0, x1, y0, y1 = extents[i]
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal", adjustable="box")
         ax.set_title(f"({chr(97 + i)}) {sim.scenario.name}")
+        if i in wide[:-1]:
+            ax.set_xlabel("")  # the stack's bottom panel carries it
     fig.suptitle("Robot paths; first and last poses drawn thick, wall hatched", fontsize=8)
-    fig.tight_layout()
     return fig
 
 
