@@ -23,9 +23,15 @@ float64, are the largest array: 34 MB per 1,000 runs of the 1,401-sample,
 3-channel diagonal test.
 
 The posterior Cramer-Rao bound (:mod:`electroloc.pcrb`) of each observer is
-computed along the true trajectory with the observer's ``Q``, ``R`` and
-``P0``, starting at the detection sample of the noise-free measurements
-(the runs' own detection samples scatter around it).
+computed along the true trajectory for the experiment simulated: the
+scenario's measurement noise (``noise``, not the observer's ``R``), no
+process noise (the simulated truth has none, whatever the observer's ``Q``),
+and the observer's ``P0`` as the prior, from the detection sample of the
+noise-free measurements (the runs' own detection samples scatter around it).
+A filter whose ``Q`` lets it forget old measurements is therefore less
+efficient than 1 against it, by design: that is the price of its tuning.
+Likewise the ANEES of a filter with ``Q > 0`` on this noise-free truth lies
+below its chi-square band (over-cautious), as it should.
 """
 
 from __future__ import annotations
@@ -200,7 +206,12 @@ def _observer_batches(
     start = np.broadcast_to(detection_start(sc, spec, y), (n_runs,)).copy()
     nominal_start = int(detection_start(sc, spec, simulation.measurements[spec.sensor].clean)[0])
     P0 = spec.matrix("P0")
-    bound = pcrb(filt.sensor, tr.d, tr.alpha, filt.problem.steps, sc.dt, spec.matrix("Q"), spec.matrix("R"), P0,
+    # The bound of the experiment simulated, not of the filter's model: the
+    # scenario's true measurement noise, and no process noise (the simulated
+    # truth has none). The filter's own Q and R are its tuning; a bound built
+    # on them is not a bound (the RMSE of a filter with Q > 0 fell below it).
+    true_R = np.diag(np.array([sc.noise[c] for c in filt.sensor.channels], dtype=np.float64) ** 2)
+    bound = pcrb(filt.sensor, tr.d, tr.alpha, filt.problem.steps, sc.dt, np.zeros((2, 2)), true_R, P0,
                  start=nominal_start)
     m = len(filt.sensor.channels)
     out = []

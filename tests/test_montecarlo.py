@@ -6,6 +6,7 @@ import io
 
 import numpy as np
 import pytest
+import yaml
 from click.testing import CliRunner
 
 from conftest import SCENARIOS
@@ -191,3 +192,27 @@ def test_progress_bar_only_on_a_terminal_and_after_the_delay():
     bar.update(50)
     bar.close()
     assert tty.getvalue().endswith("100%\n")
+
+
+def test_pcrb_is_the_experiments_bound_not_the_filters_model(tmp_path):
+    """The PCRB uses the scenario's noise and the noise-free truth: an observer's Q and R do not change it."""
+    from electroloc.montecarlo import monte_carlo
+    from electroloc.scenario import load_scenario
+    from electroloc.simulate import simulate
+
+    base = yaml.safe_load((SCENARIOS / "diagonal.yaml").read_text())
+    bounds = []
+    for Q, R in (([1.0e-4, 1.0e-4], None), ([1.0e-1, 1.0e-1], [1.0e-14])):
+        data = dict(base)
+        data["observers"] = [dict(base["observers"][0], Q=Q, **({"R": R} if R else {}))]
+        data["paper_reference"] = {"Ofk1": base["paper_reference"]["Ofk1"]}
+        data["noise"] = {"I": base["noise"]["I"]}
+        path = tmp_path / f"q{Q[0]}.yaml"
+        path.write_text(yaml.safe_dump(data))
+        study = monte_carlo(simulate(load_scenario(path)), 3, None)
+        bounds.append(study.runs[0].bound)
+    np.testing.assert_array_equal(bounds[0].sqrt_d, bounds[1].sqrt_d)
+    np.testing.assert_array_equal(bounds[0].sqrt_alpha, bounds[1].sqrt_alpha)
+    # With no process noise the information only grows: the bound never rises after detection.
+    live = np.isfinite(bounds[0].sqrt_d)
+    assert np.all(np.diff(bounds[0].sqrt_d[live]) <= 1e-15)
