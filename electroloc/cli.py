@@ -27,6 +27,11 @@ class _Group(click.Group):
                 raise
             click.echo(f"electroloc: error: {exc}", err=True)
             ctx.exit(2)
+        except MemoryError:
+            if ctx.obj and ctx.obj.get("debug"):
+                raise
+            click.echo("electroloc: error: out of memory; use fewer --runs, a shorter duration or a larger dt", err=True)
+            ctx.exit(2)
 
 
 def _progress(message: str) -> None:
@@ -230,10 +235,11 @@ def observe(scenarios, out: Path, observers, force: bool, runs: int | None = Non
 
 def _observe_monte_carlo(loaded, names, runs: int, keep_runs: bool, out: Path, force: bool) -> None:
     """``observe --runs``: the Monte Carlo study of every scenario, then its outputs, atomically."""
-    from .montecarlo import monte_carlo, total_steps
+    from .montecarlo import check_memory, monte_carlo, total_steps
     from .outputs import staged_output, write_montecarlo
     from .simulate import simulate as run
 
+    check_memory(loaded, runs, names, keep_runs)
     studies = []
     for sc in loaded:
         sim = run(sc)
@@ -243,6 +249,7 @@ def _observe_monte_carlo(loaded, names, runs: int, keep_runs: bool, out: Path, f
         finally:
             bar.close()
         _progress(f"Monte Carlo {sc.name}: {runs} runs per observer and initial estimate")
+    _progress("writing tables and figures")
     with staged_output(out, force) as stage:
         write_montecarlo(studies, stage, keep_runs=keep_runs)
     _progress(f"wrote {out}")

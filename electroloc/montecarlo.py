@@ -291,6 +291,63 @@ def total_steps(scenario: Scenario, names: Iterable[str] | None = None) -> int:
     return batches * (scenario.n_steps + 1)
 
 
+def memory_estimate(scenario: Scenario, n_runs: int, names: Iterable[str] | None = None, keep_runs: bool = False) -> int:
+    """Bytes :func:`monte_carlo` will hold at its peak for ``scenario``, roughly (an upper estimate).
+
+    Per run and sample: the measurements of the widest sensor (``8 m``
+    bytes), the per-step summaries and working arrays (measured: about as
+    much again, taken as ``8 m + 48``), and with ``keep_runs`` the 7 stored
+    floats and 2 flags of every batch.
+    """
+    from .plugins import load_sensor
+
+    wanted = None if names is None else set(names)
+    specs = [s for s in scenario.observers if wanted is None or s.name in wanted]
+    if not specs:
+        return 0
+    m = max(len(load_sensor(s.sensor).channels) for s in specs)
+    per_sample = 16 * m + 48
+    if keep_runs:
+        per_sample += 58 * sum(len(s.initial_estimates) for s in specs)
+    return int((scenario.n_steps + 1) * n_runs * per_sample) + 200 * 2**20
+
+
+def available_memory() -> int | None:
+    """Bytes of memory available to a new allocation (Linux ``MemAvailable``), or None if unknown."""
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except (OSError, ValueError, IndexError):
+        return None
+    return None
+
+
+def check_memory(scenarios: Sequence[Scenario], n_runs: int, names: Iterable[str] | None = None,
+                 keep_runs: bool = False) -> None:
+    """Refuse, before any work, a study that would not fit in memory.
+
+    Raises
+    ------
+    ElectrolocError
+        The estimate of :func:`memory_estimate` for some scenario exceeds
+        90 % of :func:`available_memory`.
+    """
+    free = available_memory()
+    if free is None:
+        return
+    for sc in scenarios:
+        need = memory_estimate(sc, n_runs, names, keep_runs)
+        if need > 0.9 * free:
+            most = max(1, int(n_runs * 0.9 * free / need))
+            raise ElectrolocError(
+                f"--runs {n_runs}: the Monte Carlo study of {sc.path} would need about {need / 2**30:.1f} GiB, "
+                f"and {free / 2**30:.1f} GiB is available; use at most about {most} runs"
+                + (" or drop --keep-runs" if keep_runs else "")
+            )
+
+
 # ------------------------------------------------------------------- tables
 def montecarlo_table(study: MonteCarloStudy):
     """``montecarlo.csv``: one row per (observer, init, run); times in s, errors in m and rad."""

@@ -16,6 +16,10 @@ from typing import Iterator
 
 from .errors import OutputError
 
+#: Written into every output folder, so that --force replaces only folders
+#: electroloc wrote (never, say, a home folder named by mistake).
+MARKER = ".electroloc-output"
+
 #: Float format of every CSV: enough digits for float64 round trips of the
 #: physics (currents ~1e-3 A with ~1e-8 A noise), and byte-stable.
 FLOAT_FORMAT = "%.12g"
@@ -24,7 +28,9 @@ FLOAT_FORMAT = "%.12g"
 def check_out_dir(out: str | Path, force: bool) -> Path:
     """Check that ``out`` can be (re)placed, before any work is done; return it as a Path.
 
-    Refused: an existing non-empty folder without ``force``; something that
+    Refused: an existing non-empty folder without ``force``, or with
+    ``force`` one that electroloc did not write (it has no :data:`MARKER`
+    file); something that
     is not a folder; the current folder or one containing it (replacing it
     would pull the ground from under the run); a path whose nearest existing
     parent is not a writable folder.
@@ -40,8 +46,12 @@ def check_out_dir(out: str | Path, force: bool) -> Path:
         raise OutputError(f"{out}: is the current folder or contains it; name a new subfolder, e.g. results/")
     if out.exists() and not out.is_dir():
         raise OutputError(f"{out}: exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise OutputError(f"{out}: folder exists and is not empty; pass --force to replace it")
+    if out.is_dir() and any(out.iterdir()):
+        if not force:
+            raise OutputError(f"{out}: folder exists and is not empty; pass --force to replace it")
+        if not (out / MARKER).is_file():
+            raise OutputError(f"{out}: folder is not empty and was not written by electroloc (no {MARKER} in it); "
+                              "refusing to replace it even with --force")
     parent = target.parent
     while not parent.exists():
         parent = parent.parent
@@ -81,6 +91,7 @@ def staged_output(out: str | Path, force: bool = False) -> Iterator[Path]:
         raise OutputError(f"{out}: cannot create the output folder: {exc.strerror or exc}") from None
     try:
         yield stage
+        (stage / MARKER).write_text("written by electroloc; `--force` may replace this folder\n", encoding="utf-8")
         os.chmod(stage, 0o755)
         old = None
         if target.exists():
@@ -119,7 +130,12 @@ def _to_csv(frame, path: Path) -> None:
     import numpy as np
 
     kinds = [frame[c].dtype.kind for c in frame.columns]
-    values = frame.to_numpy(dtype=np.float64) if kinds and all(k in "fiub" for k in kinds) else None
+    # Floats and integers that float64 holds exactly; pandas writes booleans
+    # as True/False and would write a huge integer digit for digit.
+    exact = kinds and all(k in "fiu" for k in kinds) and all(
+        k == "f" or not len(frame) or int(np.abs(frame[c].to_numpy()).max()) < 2**53 for c, k in zip(frame.columns, kinds)
+    )
+    values = frame.to_numpy(dtype=np.float64) if exact else None
     if values is None or not np.isfinite(values).all():
         frame.to_csv(path, index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
         return

@@ -118,7 +118,7 @@ def test_observe_runs_writes_outputs_byte_identically(tmp_path):
         assert result.exit_code == 0, result.output
         outs.append(out)
     files = sorted(p.relative_to(outs[0]) for p in outs[0].rglob("*") if p.is_file())
-    assert [str(f) for f in files] == ["ekf-vs-ukf/anees.png", "ekf-vs-ukf/consistency.csv",
+    assert [str(f) for f in files] == [".electroloc-output", "ekf-vs-ukf/anees.png", "ekf-vs-ukf/consistency.csv",
                                        "ekf-vs-ukf/montecarlo.csv", "ekf-vs-ukf/rmse.png", "table2_mc.csv"]
     for f in files:
         assert (outs[0] / f).read_bytes() == (outs[1] / f).read_bytes(), f
@@ -216,3 +216,27 @@ def test_pcrb_is_the_experiments_bound_not_the_filters_model(tmp_path):
     # With no process noise the information only grows: the bound never rises after detection.
     live = np.isfinite(bounds[0].sqrt_d)
     assert np.all(np.diff(bounds[0].sqrt_d[live]) <= 1e-15)
+
+
+def test_runs_that_cannot_fit_in_memory_are_refused_before_any_work(tmp_path, monkeypatch):
+    monkeypatch.setattr(mc, "available_memory", lambda: 2 * 2**30)  # a 2 GiB machine
+    out = tmp_path / "out"
+    res = CliRunner().invoke(main, ["observe", str(SCENARIOS / "diagonal.yaml"), "--runs", "100000", "--out", str(out)])
+    assert res.exit_code == 2
+    line = res.stderr.strip()
+    assert line.startswith("electroloc: error: --runs 100000: the Monte Carlo study of ") and "GiB is available" in line
+    assert "Monte Carlo diagonal" not in res.stderr and not out.exists()
+    # The estimate is an upper bound of what was measured (699 MB at N = 10,000 on the diagonal test).
+    from electroloc.scenario import load_scenario
+
+    assert mc.memory_estimate(load_scenario(SCENARIOS / "diagonal.yaml"), 10_000) > 700 * 2**20
+
+
+def test_out_of_memory_is_one_line(tmp_path, monkeypatch):
+    def boom(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(mc, "monte_carlo", boom)
+    res = CliRunner().invoke(main, ["observe", str(SCENARIOS / "perpendicular.yaml"), "--runs", "2", "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and res.stderr.strip().startswith("electroloc: error: out of memory")
+    assert not (tmp_path / "o").exists()

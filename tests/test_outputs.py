@@ -42,6 +42,7 @@ def test_failed_rename_keeps_the_earlier_result(tmp_path, monkeypatch):
     out = tmp_path / "out"
     out.mkdir()
     (out / "old.csv").write_text("earlier result")
+    (out / ".electroloc-output").write_text("")
     real_replace = os.replace
     calls = []
 
@@ -83,6 +84,8 @@ def test_fast_csv_path_is_byte_identical_to_pandas(tmp_path):
         "n": np.arange(1000, dtype=np.int64) - 500,
         "flag": (np.arange(1000) % 2).astype(int),
     })
-    write_csv(frame, tmp_path / "fast.csv")
-    frame.to_csv(tmp_path / "pandas.csv", index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
-    assert (tmp_path / "fast.csv").read_bytes() == (tmp_path / "pandas.csv").read_bytes()
+    odd = pd.DataFrame({"a": [1.5, 2.0], "b": [True, False], "c": [2**53 + 1, 3]})  # bools, huge ints
+    for name, table in (("plain", frame), ("odd", odd), ("big", odd[["a", "c"]]), ("bool", odd[["a", "b"]])):
+        write_csv(table, tmp_path / f"{name}-fast.csv")
+        table.to_csv(tmp_path / f"{name}-pandas.csv", index=False, float_format=FLOAT_FORMAT, lineterminator="\n")
+        assert (tmp_path / f"{name}-fast.csv").read_bytes() == (tmp_path / f"{name}-pandas.csv").read_bytes(), name

@@ -230,7 +230,7 @@ def test_noise_std_matches_sigma(tmp_path):
 # ------------------------------------------------------------------ outputs
 def test_output_layout(paper_out, paper_sims):
     out, result = paper_out
-    assert sorted(p.name for p in out.iterdir()) == ["diagonal", "paths.png", "perpendicular", "slalom"]
+    assert sorted(p.name for p in out.iterdir()) == [".electroloc-output", "diagonal", "paths.png", "perpendicular", "slalom"]
     for name in PAPER_SCENARIOS:
         folder = out / name
         assert sorted(p.name for p in folder.iterdir()) == [
@@ -315,10 +315,19 @@ def test_non_empty_out_needs_force(tmp_path):
     assert result.exit_code == 2
     assert result.stderr.strip() == f"electroloc: error: {out}: folder exists and is not empty; pass --force to replace it"
     assert [p.name for p in out.iterdir()] == ["notes.txt"]
+    # --force replaces only a folder electroloc wrote: not this one.
     result = cli("simulate", SCENARIOS / "perpendicular.yaml", "--out", out, "--force")
+    assert result.exit_code == 2
+    assert result.stderr.strip() == (f"electroloc: error: {out}: folder is not empty and was not written by electroloc "
+                                     "(no .electroloc-output in it); refusing to replace it even with --force")
+    assert [p.name for p in out.iterdir()] == ["notes.txt"]
+    # An earlier result is replaced.
+    out2 = tmp_path / "out2"
+    assert cli("simulate", SCENARIOS / "diagonal.yaml", "--out", out2).exit_code == 0
+    result = cli("simulate", SCENARIOS / "perpendicular.yaml", "--out", out2, "--force")
     assert result.exit_code == 0, result.output
-    assert sorted(p.name for p in out.iterdir()) == ["paths.png", "perpendicular"]
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["out"]
+    assert sorted(p.name for p in out2.iterdir()) == [".electroloc-output", "paths.png", "perpendicular"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "out2"]
 
 
 def test_empty_out_is_used(tmp_path):
