@@ -94,11 +94,20 @@ def filterpy_rate(sc, sim, spec, filt, n_runs: int) -> float:
     R = spec.matrix("R")
     m = len(sensor.channels)
 
-    def hx(x):
-        return sensor.measure(x[0, 0], x[1, 0]).reshape(m, 1)
+    # FilterPy asks for H(x) then h(x) at the same x in each update: evaluate
+    # the fused measurement-and-Jacobian once and hand out both halves, so
+    # FilterPy is not charged for a second evaluation electroloc never makes.
+    cache = {}
 
     def jacobian(x):
-        return sensor.jacobian(x[0, 0], x[1, 0])
+        g, H = sensor.measure_and_jacobian(x[0, 0], x[1, 0])
+        cache["key"], cache["g"] = (x[0, 0], x[1, 0]), g
+        return H
+
+    def hx(x):
+        if cache.get("key") == (x[0, 0], x[1, 0]):
+            return cache["g"].reshape(m, 1)
+        return sensor.measure(x[0, 0], x[1, 0]).reshape(m, 1)
 
     class RK4EKF(ExtendedKalmanFilter):
         """FilterPy's EKF with eq. (8)'s RK4 step as the (nonlinear) state prediction."""
