@@ -287,7 +287,7 @@ def rmse_figure(study):
     One colour per observer, one line style per initial estimate: the RMSE
     over the live runs (thick), the band between the 5 % and 95 % quantiles
     of ``|error|`` (shaded) and the square root of the PCRB (dotted, the
-    bound for the observer's model). Log scale: the errors span decades.
+    bound of the experiment simulated). Log scale: the errors span decades.
 
     Parameters
     ----------
