@@ -302,7 +302,6 @@ def rmse_figure(study):
     t = study.simulation.trajectory.t
     fig, (ax_d, ax_a) = plt.subplots(2, 1, sharex=True, figsize=(PAGE_WIDTH * 0.7, 4.4))
     first = len(t)
-    banded = False
     for run, colour, style, label in _mc_series(study):
         c = run.consistency
         live = c.runs > 0
