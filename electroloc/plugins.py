@@ -82,6 +82,16 @@ def _validate(group: str, name: str, obj: Any) -> None:
             raise TypeError(f"class declares name {obj.name!r} but its entry point is {name!r}")
         if not obj.channels:
             raise TypeError("declares no channels")
+        if obj.expressions is SensorModel.expressions:
+            raise TypeError("does not define expressions()")
+    elif group == OBSERVER_GROUP:
+        from .observers.base import BatchFilter
+
+        if not (isinstance(obj, type) and issubclass(obj, BatchFilter)):
+            raise TypeError(f"{obj!r} is not a BatchFilter subclass")
+        missing = [m for m in ("predict", "update") if getattr(obj, m) is getattr(BatchFilter, m)]
+        if missing:
+            raise TypeError(f"does not define {', '.join(missing)}()")
     elif not isinstance(obj, type):
         raise TypeError(f"{obj!r} is not a class")
 

@@ -25,7 +25,7 @@ import pytest
 from click.testing import CliRunner
 
 import electroloc
-from electroloc import PluginError, plugins
+from electroloc import PluginError, SensorModel, plugins
 from electroloc.cli import main
 from electroloc.plugins import SENSOR_GROUP, PluginWarning
 
@@ -372,3 +372,40 @@ def test_guide_scenario_simulates_with_the_third_party_plugin(plugin_state, tmp_
         table["I_clean"], exact_current(trajectory["d"].to_numpy(), trajectory["alpha"].to_numpy()), rtol=1e-9
     )
     assert (folder / "measurements-two-spheres.csv").exists()
+
+
+def test_incomplete_plugins_are_reported_broken_not_crashing(monkeypatch):
+    """A sensor without expressions() or a filter without predict()/update() is listed broken at discovery."""
+    import types
+    from importlib import metadata
+
+    from electroloc import plugins as pl
+    from electroloc.observers.base import BatchFilter
+
+    class NoExpressions(SensorModel):
+        name = "no-expressions"
+        description = "forgot expressions()"
+        channels = ("I",)
+
+    class NoUpdate(BatchFilter):
+        def predict(self, state, k):
+            return state
+
+    module = types.ModuleType("incomplete_plugins")
+    module.NoExpressions, module.NoUpdate = NoExpressions, NoUpdate
+    monkeypatch.setitem(sys.modules, "incomplete_plugins", module)
+    eps = {
+        pl.SENSOR_GROUP: [metadata.EntryPoint("no-expressions", "incomplete_plugins:NoExpressions", pl.SENSOR_GROUP)],
+        pl.OBSERVER_GROUP: [metadata.EntryPoint("no-update", "incomplete_plugins:NoUpdate", pl.OBSERVER_GROUP)],
+    }
+    monkeypatch.setattr(pl, "_entry_points", lambda group: eps.get(group, []))
+    pl.refresh()
+    try:
+        (sensor,) = pl.list_plugins(pl.SENSOR_GROUP)
+        (filt,) = pl.list_plugins(pl.OBSERVER_GROUP)
+        assert sensor.error == "TypeError: does not define expressions()"
+        assert filt.error == "TypeError: does not define update()"
+        with pytest.raises(PluginError, match="failed to load: TypeError: does not define update"):
+            pl.load_observer("no-update")
+    finally:
+        pl.refresh()
