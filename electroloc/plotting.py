@@ -238,7 +238,9 @@ def observability_figure(result):
         ax_r.step(t, ob.ranks.rank, where="post", color=color, linestyle=ls, linewidth=2.2 - 0.8 * i, label=ob.observer)
         sigma = np.where(ob.ranks.sigma_min > 0, ob.ranks.sigma_min, floor)
         ax_s.plot(t, sigma, color=color, linestyle=ls, label=f"{ob.observer} $\\sigma_{{min}}$")
-        ax_s.plot(t, ob.ranks.tol, color=color, linestyle=(0, (2, 2)), linewidth=0.7, label=f"{ob.observer} tol")
+        # Offset dash patterns: the observers' thresholds often coincide.
+        ax_s.plot(t, ob.ranks.tol, color=color, linestyle=(2 * i, (2, 2 + 2 * len(result.observers))),
+                  linewidth=0.9, label=f"{ob.observer} tol")
         # Merge overlapping windows, so that overlaps do not shade darker.
         spans: list[list[float]] = []
         for a, b in sorted((p.t_start, p.t_end) for p in ob.pairs):
