@@ -20,6 +20,7 @@ listing plugins and ``electroloc --help`` stay fast.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from functools import cached_property
 from typing import TYPE_CHECKING, Any, ClassVar, Mapping
@@ -178,7 +179,7 @@ def symbols() -> Symbols:
     return _SYMBOLS
 
 
-class SensorModel:
+class SensorModel(ABC):
     """Base class of every sensor plugin.
 
     A subclass sets the class attributes and implements :meth:`expressions`.
@@ -208,9 +209,9 @@ class SensorModel:
     angular_channels: ClassVar[tuple[str, ...]] = ()
 
     # ----------------------------------------------------------------- plugin API
+    @abstractmethod
     def expressions(self, s: Symbols) -> Mapping[str, "sympy.Expr"]:
         """Return ``{channel: sympy expression}`` in ``s.d``, ``s.alpha`` and parameters."""
-        raise NotImplementedError(f"sensor plugin {type(self).__name__} must define expressions()")
 
     def domain_expression(self, s: Symbols) -> "sympy.Expr":
         """Clearance (m) that must stay positive for the model to be valid.
@@ -237,7 +238,7 @@ class SensorModel:
 
         s = symbols()
         exprs = dict(self.expressions(s))
-        if tuple(exprs) != tuple(self.channels) and set(exprs) != set(self.channels):
+        if set(exprs) != set(self.channels):
             raise PluginError(
                 f"sensor '{self.name}': expressions() gave channels {sorted(exprs)}, declared {list(self.channels)}"
             )

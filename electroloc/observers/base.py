@@ -26,6 +26,7 @@ health checks and divergence flagging live there, once for every filter.
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import Any, Callable, ClassVar, Mapping
 
@@ -131,7 +132,7 @@ class FilterProblem:
     R: np.ndarray
 
 
-class BatchFilter:
+class BatchFilter(ABC):
     """Base class of observer plugins (entry-point group ``electroloc.observers``).
 
     A subclass implements :meth:`predict` (from sample ``k`` to ``k + 1``)
@@ -181,13 +182,13 @@ class BatchFilter:
         return out
 
     # ------------------------------------------------------------ filter API
-    def predict(self, state: FilterState, k: int) -> FilterState:  # pragma: no cover - interface
+    @abstractmethod
+    def predict(self, state: FilterState, k: int) -> FilterState:
         """Propagate the batch from sample ``k`` to ``k + 1``."""
-        raise NotImplementedError
 
-    def update(self, state: FilterState, y: list) -> FilterState:  # pragma: no cover - interface
+    @abstractmethod
+    def update(self, state: FilterState, y: list) -> FilterState:
         """Correct the batch with one sample: ``y`` is a list of ``m`` channel values (arrays or floats)."""
-        raise NotImplementedError
 
     # --------------------------------------------------------------- helpers
     def project(self, d: Any, alpha: Any) -> Any:
