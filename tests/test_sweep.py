@@ -112,6 +112,24 @@ def test_values_list_linspace_logspace(tmp_path):
     assert p0.name == "observers.Ofk2.P0" and not p0.numeric and p0.labels() == ["[1, 1]", "[0.1, 0.1]"]
     assert spec.shape == (5, 4, 2) and spec.n_cells == 40 and spec.chunk == 1000
     assert spec.scenario == str(tmp_path / "b.yaml")
+    # units from the scenario schema, for labels and netCDF attributes
+    assert (spacing.unit, noise.unit, p0.unit) == ("m", "A", "")
+    assert (spacing.label, noise.label, p0.label) == ("spacing (m)", "noise.I (A)", "observers.Ofk2.P0")
+
+
+def test_axis_units_given_derived_and_mixed(tmp_path):
+    spec = parse_sweep({"scenario": "b.yaml", "runs": 3, "axes": [
+        {"name": "noise", "keys": ["noise.I", "noise.dI_front"], "values": [1e-8]},
+        {"name": "mixed", "keys": ["spacing", "dt"], "values": [0.01]},
+        {"key": "observers[Ofk2].P0", "unit": "m^2", "values": [[1.0, 1.0]]},
+        {"key": "detection.threshold", "values": [8e-4]},
+    ]}, "s.yaml")
+    assert [a.unit for a in spec.axes] == ["A", "", "m^2", "1"]
+    assert [a.label for a in spec.axes] == ["noise (A)", "mixed", "observers.Ofk2.P0 (m^2)", "detection.threshold"]
+    with pytest.raises(ScenarioError) as err:
+        parse_sweep({"scenario": "b.yaml", "runs": 3, "axes": [{"key": "spacing", "unit": "m" * 40, "values": [1]}]},
+                    "s.yaml")
+    assert err.value.key == "axes[0].unit" and "short unit" in err.value.reason
 
 
 @pytest.mark.parametrize("fields, where, message", [
@@ -356,7 +374,8 @@ def test_outputs_tidy_netcdf_and_maps(tmp_path, base):
     assert dict(ds.sizes) == {"noise": 2, "detection.threshold": 2, "observer": 2, "start": 2}
     assert list(ds["noise"].values) == [1e-8, 1e-6] and ds["noise"].attrs["keys"] == \
         "noise.I noise.dI_front noise.dI_rear"
-    assert ds["share_true"].attrs["units"] == "1"
+    assert ds["share_true"].attrs["units"] == "1" and ds["noise"].attrs["units"] == "A"
+    assert ds["detection.threshold"].attrs["units"] == "1"
     for row in frame.itertuples():
         got = ds["share_true"].sel({"noise": row.noise, "detection.threshold": getattr(row, "_3"),
                                     "observer": row.observer, "start": row.start}).item()
@@ -432,7 +451,7 @@ def test_heatmap_and_line_figures():
     assert panels[1].get_title() == "A, start 1 [2.5 m, +0.2 rad]"
     assert [t.get_text() for t in panels[2].get_xticklabels()] == ["0.01", "0.02", "0.03"]
     assert [t.get_text() for t in panels[0].get_yticklabels()] == ["1", "2"]
-    assert panels[2].get_xlabel() == "radius" and panels[0].get_ylabel() == "spacing"
+    assert panels[2].get_xlabel() == "radius (m)" and panels[0].get_ylabel() == "spacing (m)"
     mesh = panels[3].collections[0]
     expected = map_values(result, "share_true", "radius", "spacing", {"tension": 2.0})[:, :, 1, 1].T
     assert np.allclose(np.asarray(mesh.get_array()).reshape(expected.shape), expected)
@@ -442,7 +461,7 @@ def test_heatmap_and_line_figures():
     assert (default.x, default.y, default.metrics) == ("spacing", "radius", DEFAULT_METRICS)
     line = line_figure(result, FigureSpec("spacing", None, ("share_true",)), "share_true")
     (ax,) = line.axes
-    assert len(ax.lines) == 4 and ax.get_ylim() == (-0.03, 1.03)
+    assert len(ax.lines) == 4 and ax.get_ylim() == (-0.03, 1.03) and ax.get_xlabel() == "spacing (m)"
     assert "mean over radius, tension" in ax.get_title()
 
 

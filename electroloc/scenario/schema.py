@@ -234,6 +234,37 @@ def block(name: str) -> dict[str, Key]:
     return {k.name: k for k in BLOCKS[name]}
 
 
+#: The blocks a scenario key path's first step leads into (its second step is a key of that block).
+_NESTED = {"state": "state", "pose": "pose", "inputs": "inputs", "detection": "detection",
+           "convergence": "convergence", "observability": "observability"}
+
+
+def unit_of(path: str) -> str:
+    """The SI unit of the value at a scenario key path, or ``""`` when it has none or the path is not declared.
+
+    ``spacing`` -> ``m``, ``noise.I`` -> ``A`` (every channel is a current),
+    ``detection.threshold`` -> ``1``, ``odometry.V.sigma`` -> ``m/s``,
+    ``observers[Ofk2].P0`` -> ``""`` (a matrix of mixed units).
+    """
+    parts = [p for p in re.split(r"[.\[\]]", path) if p]
+    if not parts:
+        return ""
+    head, rest = parts[0], parts[1:]
+    if not rest:
+        key = block("top").get(head)
+    elif head == "noise" and len(rest) == 1:
+        return "A"
+    elif head == "odometry" and len(rest) == 2 and rest[1] in ("sigma", "bias"):
+        key = block("inputs").get(rest[0])
+    elif head in _NESTED and len(rest) == 1:
+        key = block(_NESTED[head]).get(rest[0])
+    elif head == "observers" and len(rest) == 2:
+        key = block("observer").get(rest[1])
+    else:
+        key = None
+    return key.unit if key is not None and key.kind in ("number", "integer", "signal") else ""
+
+
 def _kind(value: Any) -> str:
     if value is None:
         return "nothing"

@@ -182,9 +182,9 @@ def heatmap_figure(result: SweepResult, spec: FigureSpec, metric: str, ax=None):
                 title += f" [{init_d.flat[0]:g} m, {init_a.flat[0]:+g} rad]"
             a.set_title(title)
             if o == n_obs - 1:
-                a.set_xlabel(spec.x)
+                a.set_xlabel(xa.label)
             if s == 0:
-                a.set_ylabel(spec.y)
+                a.set_ylabel(ya.label)
     if mesh is not None:
         bar = fig.colorbar(mesh, ax=axes, shrink=0.9)
         bar.set_label(_metric_label(metric))
@@ -219,7 +219,7 @@ def line_figure(result: SweepResult, spec: FigureSpec, metric: str, ax=None):
         a.set_xticks(*_ticks(xa))
     if metric in _SHARES:
         a.set_ylim(-0.03, 1.03)
-    a.set_xlabel(spec.x if result.spec.combine == "grid" else f"{spec.x} (zipped with the other axes)")
+    a.set_xlabel(xa.label if result.spec.combine == "grid" else f"{xa.label} (zipped with the other axes)")
     a.set_ylabel(_metric_label(metric))
     sub = _subtitle(spec, result) if result.spec.combine == "grid" else ""
     a.set_title(f"{result.spec.name}: {metric}" + (f"\n({sub})" if sub else ""))

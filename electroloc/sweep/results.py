@@ -143,7 +143,7 @@ class SweepResult:
             data[name] = (dims, self.array(name), {"units": unit, "long_name": meaning})
         ds = xr.Dataset(data, coords=coords)
         for a in self.spec.axes:
-            ds[a.name].attrs.update(keys=" ".join(a.keys), spacing=a.spacing,
+            ds[a.name].attrs.update(keys=" ".join(a.keys), spacing=a.spacing, units=a.unit,
                                     values=", ".join(a.labels()) if not a.numeric else "")
         ds["observer"].attrs["filters"] = " ".join(f"{o}={self.filters[o]}" for o in self.observers)
         ds.attrs.update(sweep=self.spec.name, description=self.spec.description, scenario=str(self.spec.scenario),

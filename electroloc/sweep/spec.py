@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import ScenarioError, shown
 from ..scenario import load_yaml, split_path
-from ..scenario.schema import Key, Reader, integer, number, string
+from ..scenario.schema import Key, Reader, integer, number, string, unit_of
 
 __all__ = ["Axis", "FigureSpec", "MAX_CELLS", "MAX_VALUES", "SweepSpec", "load_sweep", "parse_sweep"]
 
@@ -41,7 +41,7 @@ RESERVED_NAMES = ("cell", "observer", "start")
 REDUCERS = ("mean", "min", "max", "median")
 
 TOP_KEYS = ("name", "description", "scenario", "runs", "chunk", "observers", "combine", "axes", "figures")
-AXIS_KEYS = ("key", "keys", "name", "values")
+AXIS_KEYS = ("key", "keys", "name", "values", "unit")
 FIGURE_KEYS = ("x", "y", "metrics", "fixed", "reduce")
 _AXIS_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_.\-]{0,63}")
 
@@ -62,12 +62,17 @@ class Axis:
     spacing : str
         ``list``, ``linspace`` or ``logspace`` (figures draw a logspace axis
         with logarithmic labels).
+    unit : str
+        The values' unit, for figure labels and the netCDF ``units``
+        attribute: as given, or the unit the scenario schema declares for
+        the keys (``""`` when they declare none or different ones).
     """
 
     name: str
     keys: tuple[str, ...]
     values: tuple[Any, ...]
     spacing: str = "list"
+    unit: str = ""
 
     def __len__(self) -> int:
         return len(self.values)
@@ -80,6 +85,11 @@ class Axis:
     def labels(self) -> list[str]:
         """The values as short text, for tables of non-numeric axes and figure ticks."""
         return [value_label(v) for v in self.values]
+
+    @property
+    def label(self) -> str:
+        """The axis's name with its unit, for a figure's axis: ``noise (A)``, ``spacing (m)``."""
+        return f"{self.name} ({self.unit})" if self.unit and self.unit != "1" else self.name
 
 
 @dataclass(frozen=True)
@@ -273,7 +283,14 @@ def _axis(file: str, i: int, entry: Any) -> Axis:
         raise ScenarioError(file, r.key("name") if r.has("name") else where,
                             f"{why}; give the axis a 'name'")
     values, spacing = _values(file, r.key("values"), r.raw("values"))
-    return Axis(name, keys, values, spacing)
+    if r.has("unit"):
+        unit = string(file, r.key("unit"), r.raw("unit"), Key("unit", "string"))
+        if len(unit) > 32 or any(not c.isprintable() for c in unit):
+            raise r.error("unit", f"must be a short unit such as 'A' or 'm/s', got {shown(unit)}")
+    else:
+        declared = {unit_of(k) for k in keys}
+        unit = declared.pop() if len(declared) == 1 else ""
+    return Axis(name, keys, values, spacing, unit)
 
 
 def _values(file: str, where: str, raw: Any) -> tuple[tuple[Any, ...], str]:
