@@ -162,6 +162,16 @@ format_option = click.option(
 )
 
 
+def _sized(plan) -> None:
+    """Refuse work that cannot fit the memory available (one line naming the key); say when it will be long."""
+    from .resources import check, note
+
+    check(plan)
+    line = note(plan)
+    if line is not None:
+        _progress(f"note: {line}")
+
+
 def load_scenarios(paths):
     """Load and validate every scenario before any work starts (so bad input writes nothing)."""
     from .errors import ScenarioError
@@ -271,8 +281,11 @@ def simulate(scenarios, out: Path, force: bool, figure_format: str = "png", tabl
     from .outputs import write_simulations
     from .simulate import simulate as run
 
+    from .resources import estimate_simulate
+
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios)
+    _sized(estimate_simulate(loaded))
     sims = []
     for sc in loaded:
         sims.append(run(sc))
@@ -330,6 +343,9 @@ def observe(scenarios, out: Path, observers, force: bool, runs: int | None = Non
     if runs is not None:
         _observe_monte_carlo(loaded, names, runs, keep_runs, out, force, figure_format, table_format)
         return
+    from .resources import estimate_observe
+
+    _sized(estimate_observe(loaded, names))
     results = []
     for sc in loaded:
         sim = run(sc)
@@ -343,11 +359,12 @@ def observe(scenarios, out: Path, observers, force: bool, runs: int | None = Non
 def _observe_monte_carlo(loaded, names, runs: int, keep_runs: bool, out: Path, force: bool,
                          figure_format: str = "png", table_format: str = "csv") -> None:
     """``observe --runs``: the Monte Carlo study of every scenario, then its outputs, atomically."""
-    from .montecarlo import check_memory, monte_carlo, step_costs, total_steps
+    from .montecarlo import monte_carlo, step_costs, total_steps
     from .outputs import write_montecarlo
+    from .resources import estimate_montecarlo
     from .simulate import simulate as run
 
-    check_memory(loaded, runs, names, keep_runs)
+    _sized(estimate_montecarlo(loaded, runs, names, keep_runs))
     studies = []
     for sc in loaded:
         sim = run(sc)
@@ -359,6 +376,9 @@ def _observe_monte_carlo(loaded, names, runs: int, keep_runs: bool, out: Path, f
         finally:
             bar.close()
         _progress(f"Monte Carlo {sc.name}: {runs} runs per observer and initial estimate")
+        for name in dict.fromkeys(r.spec.name for r in studies[-1].runs if r.bound.form == "undefined"):
+            _progress(f"note: {sc.name}/{name}: no posterior Cramer-Rao bound (a channel's noise is 0, or too "
+                      "small for its information to be finite); the pcrb and efficiency columns are empty")
     _progress("writing tables and figures")
     with _stage(out, force, loaded) as stage:
         write_montecarlo(studies, stage, keep_runs=keep_runs, figure_format=figure_format, table_format=table_format)
@@ -391,8 +411,11 @@ def observability(scenarios, out: Path, order, force: bool, figure_format: str =
 
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios)
+    from .resources import estimate_observability
+
     for sc in loaded:
         settings_for(sc, order)  # a bad --order fails before any work
+    _sized(estimate_observability(loaded, order))
     results = []
     for sc in loaded:
         result = analyse(sc, order)
@@ -459,6 +482,9 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     free = None
     if model.supports("symbolic") and first.free_value == "model":
         free = float(first.bound_sensor().free_values()[model.channels.index(model.detection)])
+    from .resources import estimate_log
+
+    _sized(estimate_log(log))
     recorded = read_log(log, sensor, model.channels, free, model.detection)
     _progress(f"read {log}: {describe(recorded)}")
     result = run(recorded, cfg, observers or None, progress=_progress)
@@ -504,6 +530,9 @@ def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: 
     except ElectrolocError as exc:
         raise ElectrolocError(f"--sensor: {exc}") from None
     quantities = [q.strip() for q in fit.split(",") if q.strip()]
+    from .resources import estimate_log
+
+    _sized(estimate_log(log))
     recorded = read_log(log, sensor, model.channels)
     result = run(recorded, cfg, sensor, quantities)
     for row in result.to_frame().itertuples(index=False):
@@ -544,8 +573,11 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
     from .outputs import write_validation
     from .validate import error_along, error_map
 
+    from .resources import estimate_simulate
+
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios) if scenarios else []
+    _sized(estimate_simulate(loaded))  # the true trajectories the errors are computed along
     pairs = []
     if not loaded:
         if not model or not reference:

@@ -20,7 +20,9 @@ Memory. Only per-sample summaries are kept while the filter runs (a
 run and sample for the convergence test), not every trajectory, unless
 ``keep_runs`` is asked for. The measurements of one sensor, ``(T, N, m)``
 float64, are the largest array: 34 MB per 1,000 runs of the 1,401-sample,
-3-channel diagonal test.
+3-channel diagonal test. :func:`electroloc.resources.estimate_montecarlo`
+sizes a study before it starts (``--keep-runs`` costs about 360 bytes per
+run and sample of every batch, mostly while ``runs.csv`` is written).
 
 The posterior Cramer-Rao bound (:mod:`electroloc.pcrb`) of each observer is
 computed along the true trajectory for the experiment simulated: the
@@ -53,7 +55,7 @@ from .simulate import Simulation, measured_inputs, noise_sigmas, sensor_rng
 
 __all__ = [
     "CONSISTENCY_COLUMNS", "MONTECARLO_COLUMNS", "TABLE2_MC_COLUMNS", "MonteCarloRun", "MonteCarloStudy",
-    "consistency_table", "monte_carlo", "montecarlo_table", "noise_realisations", "runs_table", "step_costs",
+    "consistency_table", "experiment_bound", "monte_carlo", "montecarlo_table", "noise_realisations", "runs_table", "step_costs",
     "table2_mc",
 ]
 
@@ -207,6 +209,32 @@ def truth_sensor(scenario: Scenario, sensor: str):
     return bound if spec.response.is_identity else ResponseBound(bound, spec.response)
 
 
+def experiment_bound(truth, trajectory, steps: StepInputs, dt: float, R: np.ndarray, P0: np.ndarray,
+                     start: int) -> PCRB:
+    """The PCRB of the simulated experiment, or an undefined one (NaN, ``form == "undefined"``).
+
+    A channel without noise (or so quiet that its information ``H^T R^-1 H``
+    overflows) carries infinite information: there is no finite bound to
+    report, and the recursion would fail on a singular matrix. The bound is
+    then left undefined, and the ``pcrb_*`` and ``efficiency_*`` columns are
+    empty, rather than the study failing.
+    """
+    T = len(trajectory.t)
+    undefined = PCRB(np.full((T, 2, 2), np.nan), np.full((T, 2, 2), np.nan), int(start), "undefined")
+    noise = np.sqrt(np.diag(R))
+    if not np.all(noise > 0) or not np.all(np.isfinite(1.0 / noise)):
+        return undefined
+    try:
+        with np.errstate(all="ignore"):
+            bound = pcrb(truth, trajectory.d, trajectory.alpha, steps, dt, np.zeros((2, 2)), R, P0, start=start)
+    except np.linalg.LinAlgError:
+        return undefined
+    live = slice(min(int(start), T), T)
+    if not (np.all(np.isfinite(bound.J[live])) and np.all(np.isfinite(bound.P[live]))):
+        return undefined
+    return bound
+
+
 def _observer_batches(
     simulation: Simulation,
     spec: ObserverSpec,
@@ -231,7 +259,7 @@ def _observer_batches(
     truth = truth_sensor(sc, spec.sensor)
     true_R = np.diag(np.array([sc.noise[c] for c in truth.channels], dtype=np.float64) ** 2)
     true_steps = StepInputs.sample(sc.inputs, tr.t[:-1], sc.dt)
-    bound = pcrb(truth, tr.d, tr.alpha, true_steps, sc.dt, np.zeros((2, 2)), true_R, P0, start=nominal_start)
+    bound = experiment_bound(truth, tr, true_steps, sc.dt, true_R, P0, nominal_start)
     m = len(filt.sensor.channels)
     # A false detection: at the detection sample the noise-free departure is
     # under half the threshold, so noise did most of the crossing.
@@ -247,7 +275,8 @@ def _observer_batches(
     for j, init in enumerate(spec.initial_estimates):
         x0 = np.tile(np.asarray(init, dtype=np.float64), (n_runs, 1))
         conv = _StepSummary(sc, tr.d, tr.alpha, n_runs, m, on_step)
-        result = run_filter(filt, y, x0, P0, start, callback=conv, keep=keep_runs)
+        # batch=True: with --runs 1, run 0 takes the same arithmetic as in any larger study.
+        result = run_filter(filt, y, x0, P0, start, callback=conv, keep=keep_runs, batch=True)
         index = metrics.convergence_index(conv.ok, start)
         acc = conv.consistency
         final = acc.final
@@ -425,63 +454,6 @@ def _median_time(work: Callable[[], object], clock: Callable[[], float], budget:
         work()
         times.append(clock() - t0)
     return float(np.median(times))
-
-
-def memory_estimate(scenario: Scenario, n_runs: int, names: Iterable[str] | None = None, keep_runs: bool = False) -> int:
-    """Bytes :func:`monte_carlo` will hold at its peak for ``scenario``, roughly (an upper estimate).
-
-    Per run and sample: the measurements of the widest sensor (``8 m``
-    bytes), the per-step summaries and working arrays (measured: about as
-    much again, taken as ``8 m + 48``), and with ``keep_runs`` the 7 stored
-    floats and 2 flags of every batch.
-    """
-    from .plugins import load_sensor
-
-    wanted = None if names is None else set(names)
-    specs = [s for s in scenario.observers if wanted is None or s.name in wanted]
-    if not specs:
-        return 0
-    m = max(len(load_sensor(s.sensor).channels) for s in specs)
-    per_sample = 16 * m + 48
-    if keep_runs:
-        per_sample += 58 * sum(len(s.initial_estimates) for s in specs)
-    return int((scenario.n_steps + 1) * n_runs * per_sample) + 200 * 2**20
-
-
-def available_memory() -> int | None:
-    """Bytes of memory available to a new allocation (Linux ``MemAvailable``), or None if unknown."""
-    try:
-        with open("/proc/meminfo", encoding="ascii") as fh:
-            for line in fh:
-                if line.startswith("MemAvailable:"):
-                    return int(line.split()[1]) * 1024
-    except (OSError, ValueError, IndexError):
-        return None
-    return None
-
-
-def check_memory(scenarios: Sequence[Scenario], n_runs: int, names: Iterable[str] | None = None,
-                 keep_runs: bool = False) -> None:
-    """Refuse, before any work, a study that would not fit in memory.
-
-    Raises
-    ------
-    ElectrolocError
-        The estimate of :func:`memory_estimate` for some scenario exceeds
-        90 % of :func:`available_memory`.
-    """
-    free = available_memory()
-    if free is None:
-        return
-    for sc in scenarios:
-        need = memory_estimate(sc, n_runs, names, keep_runs)
-        if need > 0.9 * free:
-            most = max(1, int(n_runs * 0.9 * free / need))
-            raise ElectrolocError(
-                f"--runs {n_runs}: the Monte Carlo study of {sc.path} would need about {need / 2**30:.1f} GiB, "
-                f"and {free / 2**30:.1f} GiB is available; use at most about {most} runs"
-                + (" or drop --keep-runs" if keep_runs else "")
-            )
 
 
 # ------------------------------------------------------------------- tables

@@ -39,8 +39,14 @@ def wrap_angle(angle: Any) -> Any:
     caller, and ``-0.0`` returned as ``0.0``. Angles already inside come back
     bit for bit. The one angle wrapper of electroloc: filters, metrics,
     statistics and the observability analysis all use it.
+
+    A non-finite angle (NaN, or infinite) has no wrapped value: it comes
+    back as NaN, for floats as for arrays, so that a filter's health check
+    flags the run as diverged instead of the wrapper raising.
     """
     if isinstance(angle, float):
+        if not math.isfinite(angle):
+            return math.nan
         out = angle - TWO_PI * round(angle / TWO_PI)
         return (out + TWO_PI if out <= -math.pi else out) + 0.0
     a = np.asarray(angle, dtype=np.float64)

@@ -64,7 +64,9 @@ class PCRB:
         The sample the recursion starts at.
     form : str
         ``"information"`` (the D-terms, ``Q`` positive definite) or
-        ``"covariance"`` (singular ``Q``).
+        ``"covariance"`` (singular ``Q``); ``"undefined"`` (NaN throughout)
+        when the information is infinite, e.g. a channel without noise
+        (:func:`electroloc.montecarlo.experiment_bound`).
     """
 
     J: np.ndarray

@@ -167,20 +167,6 @@ def test_pcrb_is_the_experiments_bound_not_the_filters_model(tmp_path):
     assert np.all(np.diff(bounds[0].sqrt_d[live]) <= 1e-15)
 
 
-def test_runs_that_cannot_fit_in_memory_are_refused_before_any_work(tmp_path, monkeypatch):
-    monkeypatch.setattr(mc, "available_memory", lambda: 2 * 2**30)  # a 2 GiB machine
-    out = tmp_path / "out"
-    res = CliRunner().invoke(main, ["observe", str(SCENARIOS / "diagonal.yaml"), "--runs", "100000", "--out", str(out)])
-    assert res.exit_code == 2
-    line = res.stderr.strip()
-    assert line.startswith("electroloc: error: --runs 100000: the Monte Carlo study of ") and "GiB is available" in line
-    assert "Monte Carlo diagonal" not in res.stderr and not out.exists()
-    # The estimate is an upper bound of what was measured (699 MB at N = 10,000 on the diagonal test).
-    from electroloc.scenario import load_scenario
-
-    assert mc.memory_estimate(load_scenario(SCENARIOS / "diagonal.yaml"), 10_000) > 700 * 2**20
-
-
 def test_out_of_memory_is_one_line(tmp_path, monkeypatch):
     def boom(*args, **kwargs):
         raise MemoryError

@@ -171,13 +171,22 @@ def settings_for(scenario: "Scenario", order: int | None = None) -> "Observabili
     Raises
     ------
     ScenarioError
-        ``order`` is given and is not an integer >= 1.
+        ``order`` is given and is not an integer from 1 to the documented
+        maximum of ``observability.order`` (4: the symbolic Lie derivatives
+        grow several-fold per order; order 4 takes about a minute to build,
+        order 5 several, order 8 hours).
     """
+    from ..errors import shown
+    from ..scenario.schema import block
+
     settings = scenario.observability
     if order is None:
         return settings
-    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1:
-        raise ScenarioError(scenario.path, "observability.order", f"the order override must be an integer >= 1, got {order!r}")
+    most = int(block("observability")["order"].maximum)
+    if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= order <= most:
+        raise ScenarioError(scenario.path, "observability.order",
+                            f"the --order override must be an integer from 1 to {most} (the documented maximum), "
+                            f"got {shown(order)}")
     return replace(settings, order=int(order))
 
 

@@ -40,6 +40,22 @@ TIE_ATOL = 1.0e-9
 FIXED_TOL = 1.0e-9
 
 
+#: Memory (bytes) one block of the grid's paths may take in the pair search,
+#: and the bytes one path sample costs there per channel and besides
+#: (measured: the four-hemispheres model's compiled expressions take about
+#: 100 bytes per point and channel at their peak).
+GRID_BLOCK_BYTES = 64 * 2**20
+GRID_BYTES_PER_SAMPLE = 48
+GRID_BYTES_PER_CHANNEL_SAMPLE = 130
+
+
+def grid_blocks(points: int, samples: int, channels: int) -> list[slice]:
+    """Slices of ``points`` grid points whose paths of ``samples`` samples fit :data:`GRID_BLOCK_BYTES`."""
+    per_point = samples * (GRID_BYTES_PER_SAMPLE + GRID_BYTES_PER_CHANNEL_SAMPLE * channels)
+    size = max(1, min(points, GRID_BLOCK_BYTES // max(per_point, 1)))
+    return [slice(i, min(i + size, points)) for i in range(0, points, size)]
+
+
 # --------------------------------------------------------------- window simulation
 @dataclass(frozen=True)
 class WindowPaths:
@@ -220,12 +236,22 @@ def _grid_starts(
     d_grid = np.linspace(lo[0], hi[0], GRID_D)
     a_grid = lo[1] + (hi[1] - lo[1]) * np.arange(GRID_ALPHA) / GRID_ALPHA  # periodic: hi is lo + 2 pi
     D, Al = np.meshgrid(d_grid, a_grid, indexing="ij")
-    c, s = np.cos(Al)[..., None], np.sin(Al)[..., None]
-    d_path = D[..., None] + c * paths.cum0 + s * paths.cum90
-    a_path = Al[..., None] + paths.dalpha
-    with np.errstate(all="ignore"):
-        valid = np.all(model.bind(params).margin(d_path, a_path) > 0, axis=-1)
-        gap = gap_of(y1, model.bind(params).measure(d_path, a_path), sigma)
+    bound = model.bind(params)
+    flat_d, flat_a = D.ravel(), Al.ravel()
+    valid = np.empty(flat_d.shape, dtype=bool)
+    gap = np.empty(flat_d.shape)
+    # The grid's paths in blocks of points, so that a window of many samples
+    # costs GRID_BLOCK_BYTES, not GRID_D * GRID_ALPHA paths at once (a 10^5-sample
+    # window would need tens of GB). Each point's arithmetic is unchanged.
+    for block in grid_blocks(len(flat_d), len(paths.dalpha), len(sigma)):
+        c, s = np.cos(flat_a[block])[:, None], np.sin(flat_a[block])[:, None]
+        d_path = flat_d[block][:, None] + c * paths.cum0 + s * paths.cum90
+        a_path = flat_a[block][:, None] + paths.dalpha
+        with np.errstate(all="ignore"):
+            valid[block] = np.all(bound.margin(d_path, a_path) > 0, axis=-1)
+            gap[block] = gap_of(y1, bound.measure(d_path, a_path), sigma)
+        del d_path, a_path
+    valid, gap = valid.reshape(D.shape), gap.reshape(D.shape)
     outside = np.hypot((D - z1[0]) / refs[0], (Al - z1[1]) / refs[1]) > separation
     gap = np.where(valid & outside & np.isfinite(gap), gap, np.inf)
     # A local minimum is no worse than its 8 neighbours (the angle wraps round).

@@ -94,11 +94,11 @@ class FilterState:
         return finite & (self.P_dd > 0) & (self.P_aa > 0) & (det > 0)
 
     @classmethod
-    def from_arrays(cls, x0: np.ndarray, P0: np.ndarray) -> "FilterState":
-        """A batch state from ``x0`` ``(N, 2)`` and ``P0`` ``(N, 2, 2)``; floats when ``N = 1``."""
+    def from_arrays(cls, x0: np.ndarray, P0: np.ndarray, batch: bool = False) -> "FilterState":
+        """A batch state from ``x0`` ``(N, 2)`` and ``P0`` ``(N, 2, 2)``; floats when ``N = 1``, unless ``batch``."""
         x0 = np.asarray(x0, dtype=np.float64)
         P0 = np.asarray(P0, dtype=np.float64)
-        if x0.shape[0] == 1:
+        if x0.shape[0] == 1 and not batch:
             return cls(float(x0[0, 0]), float(wrap_angle(x0[0, 1])), float(P0[0, 0, 0]),
                        float(0.5 * (P0[0, 0, 1] + P0[0, 1, 0])), float(P0[0, 1, 1]))
         nan = np.full(x0.shape[0], np.nan)
@@ -178,6 +178,10 @@ def input_noise_covariance(alpha: Any, V: Any, dt: Any, sigma_V: float, sigma_w:
     return g00 * g00 * vV + g01 * g01 * vw, g01 * g11 * vw, g11 * g11 * vw
 
 
+#: The largest ``domain_margin`` option (m): a margin beyond any sensor's size is a typo.
+MAX_DOMAIN_MARGIN = 1000.0
+
+
 class BatchFilter(ABC):
     """Base class of observer plugins (entry-point group ``electroloc.observers``).
 
@@ -207,8 +211,11 @@ class BatchFilter(ABC):
     def check_options(cls, options: dict) -> dict:
         """Validate and complete the scenario's ``options``.
 
-        ``domain_margin`` (m, default 0.01, >= 0) is how far inside the
-        validity domain :meth:`project` keeps the estimate.
+        ``domain_margin`` (m, default 0.01, in ``[0, 1000]``) is how far
+        inside the validity domain :meth:`project` keeps the estimate.
+
+        A value may be a number or a string holding one (``'1e-3'``), as
+        everywhere in a scenario.
 
         Raises
         ------
@@ -216,15 +223,28 @@ class BatchFilter(ABC):
             An unknown option, or a bad value; the message starts with the
             option's name (the scenario loader adds the file and key).
         """
+        from ..errors import shown
+
         out = dict(cls.OPTIONS)
         for key, value in options.items():
             if key not in cls.OPTIONS:
-                raise ValueError(f"unknown option '{key}'; expected {', '.join(cls.OPTIONS) or 'none'}")
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"{key}: must be a finite number, got {value!r}")
-            out[key] = float(value)
-        if out["domain_margin"] < 0:
-            raise ValueError(f"domain_margin: must be >= 0 (m), got {out['domain_margin']:g}")
+                raise ValueError(f"unknown option {shown(key)}; expected {', '.join(cls.OPTIONS) or 'none'}")
+            if isinstance(value, str):
+                try:
+                    value = float(value.strip())
+                except ValueError:
+                    raise ValueError(f"{key}: must be a number, got the string {shown(value)}") from None
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ValueError(f"{key}: must be a number, got {shown(value)}")
+            try:
+                value = float(value)
+            except OverflowError:
+                raise ValueError(f"{key}: is too large: {shown(value)}") from None
+            if not math.isfinite(value):
+                raise ValueError(f"{key}: must be finite, got {value}")
+            out[key] = value
+        if not 0.0 <= out["domain_margin"] <= MAX_DOMAIN_MARGIN:
+            raise ValueError(f"domain_margin: must be >= 0 and <= {MAX_DOMAIN_MARGIN:g} (m), got {out['domain_margin']:g}")
         return out
 
     # ------------------------------------------------------------ filter API
@@ -298,6 +318,7 @@ def run_filter(
     *,
     callback: StepCallback | None = None,
     keep: bool = True,
+    batch: bool = False,
 ) -> FilterResult | None:
     """Run a filter over every sample, with detection gating and health checks.
 
@@ -322,6 +343,11 @@ def run_filter(
         lets a caller keep summaries instead of trajectories.
     keep : bool
         Record and return every sample's state (else return ``None``).
+    batch : bool
+        Take the array path even for ``N = 1``: a Monte Carlo study of one
+        run then computes exactly what run 0 of a larger study does (the
+        single-run fast path, Python floats and ``math``, may differ in the
+        last bit).
 
     Returns
     -------
@@ -341,7 +367,7 @@ def run_filter(
     y = np.asarray(y, dtype=np.float64)
     T = y.shape[0]
     start = np.broadcast_to(np.asarray(start, dtype=np.int64), (n_runs,)).copy()
-    state = FilterState.from_arrays(x0, P0)
+    state = FilterState.from_arrays(x0, P0, batch=batch)
     scalar = state.scalar
     initial_ok = state.healthy()
     if scalar:

@@ -103,12 +103,21 @@ class UKF(BatchFilter):
         and ``R`` (A^2).
     options : mapping, optional
         ``domain_margin`` (m, default 0.01): see :meth:`BatchFilter.project`.
-        ``alpha`` (default 1, in ``(0, 1]``): the sigma points' spread.
-        ``beta`` (default 2, ``>= 0``): prior knowledge of the distribution;
-        2 is optimal for a Gaussian. ``kappa`` (default 1, ``> -2``): secondary
+        ``alpha`` (default 1, in ``[1e-4, 1]``, Wan and van der Merwe's
+        range): the sigma points' spread. ``beta`` (default 2, in
+        ``[0, 1000]``): prior knowledge of the distribution; 2 is optimal
+        for a Gaussian. ``kappa`` (default 1, in ``(-2, 1000]``): secondary
         scaling; with ``alpha = 1``, ``n + kappa = 3`` matches the Gaussian's
         fourth moment (Julier and Uhlmann) and keeps every weight positive.
+        A small ``alpha`` makes the central weight large and negative
+        (``1 - 1 / (alpha^2 (n + kappa))``): runs whose covariance then
+        loses positive definiteness are flagged as diverged.
     """
+
+    #: Documented ranges of the options (inclusive unless noted in check_options).
+    ALPHA_RANGE = (1e-4, 1.0)
+    BETA_MAX = 1000.0
+    KAPPA_MAX = 1000.0
 
     OPTIONS = {"domain_margin": 0.01, "alpha": 1.0, "beta": 2.0, "kappa": 1.0}
 
@@ -122,19 +131,23 @@ class UKF(BatchFilter):
             An unknown option or a bad value, the message starting with its name.
         """
         out = super().check_options(options)
-        if not 0.0 < out["alpha"] <= 1.0:
-            raise ValueError(f"alpha: the sigma-point spread must lie in (0, 1], got {out['alpha']:g}")
-        if out["beta"] < 0.0:
-            raise ValueError(f"beta: must be >= 0, got {out['beta']:g}")
-        if N_STATE + out["kappa"] <= 0.0:
-            raise ValueError(f"kappa: must be > -{N_STATE} (so that n + kappa > 0), got {out['kappa']:g}")
+        lo, hi = cls.ALPHA_RANGE
+        if not lo <= out["alpha"] <= hi:
+            raise ValueError(f"alpha: the sigma-point spread must lie in [{lo:g}, {hi:g}], got {out['alpha']:g}")
+        if not 0.0 <= out["beta"] <= cls.BETA_MAX:
+            raise ValueError(f"beta: must be in [0, {cls.BETA_MAX:g}], got {out['beta']:g}")
+        if not (N_STATE + out["kappa"] > 0.0 and out["kappa"] <= cls.KAPPA_MAX):
+            raise ValueError(f"kappa: must be > -{N_STATE} (so that n + kappa > 0) and <= {cls.KAPPA_MAX:g}, "
+                             f"got {out['kappa']:g}")
         return out
 
     def __init__(self, problem: FilterProblem, options: Mapping[str, Any] | None = None):
         super().__init__(problem, options)
         a, b, kappa = self.options["alpha"], self.options["beta"], self.options["kappa"]
-        lam = a * a * (N_STATE + kappa) - N_STATE
-        self._scale = N_STATE + lam
+        # n + lambda = alpha^2 (n + kappa), computed as such: as N_STATE + lambda
+        # it cancels to 0 for a small alpha (lambda rounds to -n).
+        self._scale = a * a * (N_STATE + kappa)
+        lam = self._scale - N_STATE
         w = 1.0 / (2.0 * self._scale)
         self._wm = np.array([lam / self._scale] + [w] * (N_SIGMA - 1))
         self._wc = np.array([lam / self._scale + 1.0 - a * a + b] + [w] * (N_SIGMA - 1))

@@ -364,7 +364,11 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario") -> Sc
         obs_r = top.sub("observability", {})
         ok = block("observability")
         obs_r.check_keys(ok)
-        observability = ObservabilitySettings(**{k: obs_r.value(ok[k]) for k in ok})
+        values = {k: obs_r.value(ok[k]) for k in ok}
+        if not obs_r.has("window"):
+            # The default window, 1 s, must not make a shorter scenario invalid.
+            values["window"] = min(values["window"], duration)
+        observability = ObservabilitySettings(**values)
         if observability.window < dt:
             raise obs_r.error("window", f"must be >= dt ({dt:g} s), got {observability.window:g}")
         if observability.window > duration:

@@ -184,7 +184,8 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
     ),
     "observability": (
         Key("order", "integer", default=1, doc="highest Lie-derivative order", minimum=1, maximum=4),
-        Key("window", "number", "s", 1.0, "window of the Fisher information and the pair search; >= `dt`",
+        Key("window", "number", "s", 1.0, "window of the Fisher information and the pair search; >= `dt` and at "
+                                          "most `duration` (the default is `duration` when that is shorter)",
             maximum=1e4),
         Key("time_scale", "number", "s", 1.0, "time unit of the Lie rows", 0.0, 1e6, exclusive_minimum=True),
         Key("d_ref", "number", "m", 1.0, "reference distance of the scaling", 0.0, 1e6, exclusive_minimum=True),

@@ -139,8 +139,10 @@ def parse_yaml(text: str, file: str) -> Any:
         raise ScenarioError(file, None, f"the file is larger than {MAX_BYTES // 2**20} MiB; is it the right file?")
     if "\x00" in text:
         raise ScenarioError(file, None, "the file holds a NUL byte; it is not a text file")
-    loader = _loader()(text)
+    loader = None
     try:
+        # The reader checks the characters as it is built: inside the try.
+        loader = _loader()(text)
         node = loader.get_single_node()
         if node is None:
             return None
@@ -151,6 +153,10 @@ def parse_yaml(text: str, file: str) -> Any:
         raise ScenarioError(file, exc.key, f"{where}{exc.reason}") from None
     except RecursionError:
         raise ScenarioError(file, None, f"nested too deeply (more than {MAX_DEPTH} levels)") from None
+    except yaml.reader.ReaderError as exc:
+        # Its message quotes the character; say which, by code point only.
+        raise ScenarioError(file, None, f"holds the control character U+{int(exc.character):04X} at character "
+                                        f"{int(exc.position) + 1}; it is not a YAML text file") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
@@ -159,7 +165,8 @@ def parse_yaml(text: str, file: str) -> Any:
     except (ValueError, OverflowError) as exc:
         raise ScenarioError(file, None, f"cannot read a value: {str(exc)[:200]}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def load_yaml(path: str | Path, what: str = "file") -> Any:

@@ -1,0 +1,566 @@
+"""Sizing work before it starts: the memory available, and what each command will need.
+
+Every command estimates, from its validated scenarios and options, the
+memory it will hold at its peak and roughly how long it will take, before
+any work; :func:`check` refuses, in one line naming the key to change, what
+cannot fit the memory this process can actually get.
+
+**Memory available** (:func:`available_memory`) is the least of
+
+* ``MemAvailable`` of ``/proc/meminfo`` (what the kernel can give without
+  swapping),
+* the memory cgroup's limit minus its usage, for cgroup v2 (``memory.max``,
+  ``memory.current``) and v1 (``memory.limit_in_bytes``,
+  ``memory.usage_in_bytes``), at the process's own cgroup and each of its
+  ancestors; reclaimable page cache (``inactive_file`` of ``memory.stat``)
+  counts as free, as container runtimes count it,
+* ``RLIMIT_AS`` minus the process's current address space (``VmSize``) and
+  ``RLIMIT_DATA`` minus its data segment (``VmData``), when they are set,
+* ``ELECTROLOC_MEMORY`` (bytes), when set: a cap of the user's own, for a
+  machine shared with others.
+
+**Estimates** (:class:`Need`) are upper estimates built from per-sample
+costs measured with ``benchmarks/bench_resources.py`` (peak RSS of each
+command in a fresh process, against these figures; the estimate lies
+between 1 and 2.5 times the measured growth at 10^5 - 10^6 samples). Each
+scenario's need has a *held* part, kept until the outputs are written (the
+commands keep every scenario's results and write them together, so these
+add up over all scenarios), and a *transient* part, freed before the next
+scenario starts (the largest counts once). The peak is
+
+    sum over scenarios of held  +  the largest transient.
+
+The rule and every coefficient are in ``docs/limits.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Sequence
+
+from .errors import ResourceError
+
+__all__ = [
+    "Memory", "Need", "Plan", "available_memory", "check", "estimate_log", "estimate_montecarlo",
+    "estimate_observability", "estimate_observe", "estimate_simulate", "format_bytes", "format_seconds",
+]
+
+#: Share of the available memory a command may plan to use (the rest is
+#: headroom for the interpreter, the allocator and other processes).
+USABLE_FRACTION = 0.9
+
+# ----------------------------------------------------------- cost coefficients
+# Bytes per sample (of the scenario's n_steps + 1), measured as peak RSS growth
+# over a tiny run of the same command (benchmarks/bench_resources.py).
+
+#: simulate: the trajectory and inputs (held), and formatting the tables (transient).
+SIM_HELD_PER_SAMPLE = 80
+SIM_HELD_PER_CHANNEL_SAMPLE = 16  # clean and noisy value of each channel of each simulated sensor
+SIM_WRITE_PER_SAMPLE = 140
+SIM_WRITE_PER_CHANNEL_SAMPLE = 44
+#: observe: one run's stored estimates (held: x, P, NIS, flags) and the
+#: per-sample record and estimates table (transient), per initial estimate;
+#: a batch of several initial estimates also pays per sample for the arrays'
+#: headers.
+OBS_HELD_PER_RUN_SAMPLE = 64
+OBS_WRITE_PER_RUN_SAMPLE = 300
+OBS_BATCH_PER_SAMPLE = 600
+#: observe --runs: each sensor's realisations and their log (transient, per
+#: run-sample and channel), the convergence flags of a batch (per run-sample),
+#: per-sample summaries of a batch (held, per sample); with --keep-runs every
+#: run's estimates (held, per run-sample of every batch) and the runs table
+#: of a scenario while it is written (transient).
+MC_REALISATION_PER_CHANNEL = 16
+MC_FLAGS_PER_RUN_SAMPLE = 2
+MC_SUMMARY_PER_SAMPLE = 400
+MC_KEEP_HELD_PER_RUN_SAMPLE = 64
+MC_KEEP_WRITE_PER_RUN_SAMPLE = 300
+#: observability: per observer and sample, the rank, Fisher and table
+#: columns (held) and the Lie matrix rows being evaluated (transient, per
+#: row: (order + 1) * channels rows of 2 entries).
+OBSERV_HELD_PER_OBSERVER_SAMPLE = 260
+OBSERV_PER_LIE_ENTRY = 48
+#: The pair search of one window: the grid's block (electroloc.observability.pairs)
+#: and the least-squares residuals and Jacobian, per window sample and channel.
+SEARCH_PER_WINDOW_CHANNEL_SAMPLE = 160
+#: A log read for estimate/calibrate: bytes of memory per byte of CSV (text
+#: cells, then floats) and per byte of Parquet (decompressed columns).
+LOG_PER_CSV_BYTE = 12
+LOG_PER_PARQUET_BYTE = 40
+#: What every command needs besides, whatever its size (the figures, the
+#: tables' small parts, the allocator's slack).
+BASE_BYTES = 64 * 2**20
+
+# Seconds, measured on the 2-core machine of benchmarks/README.md (busy):
+# rough, to say "about a minute" or "about an hour", never to refuse work.
+SIM_SECONDS_PER_SAMPLE = 10e-6
+SIM_SECONDS_PER_CHANNEL_SAMPLE = 5e-6
+OBS_SECONDS_PER_RUN_SAMPLE = 25e-6  # a single run (the scalar path)
+OBS_SECONDS_PER_BATCH_SAMPLE = 120e-6  # a batch of initial estimates (numpy path), plus per run below
+MC_SECONDS_PER_RUN_SAMPLE = 0.5e-6
+MC_KEEP_SECONDS_PER_RUN_SAMPLE = 12e-6  # formatting runs.csv
+#: Observability: the pair search costs per window sample and start (the
+#: grid's 1,152 paths and the least-squares iterations), and per window.
+SEARCH_SECONDS_PER_SAMPLE = 1.2e-3 / 8
+SEARCH_SECONDS_PER_WINDOW = 0.02
+#: Building the Lie derivatives with sympy, by order, per sensor (once per process).
+LIE_SECONDS = {1: 0.5, 2: 1.0, 3: 4.0, 4: 45.0}
+
+
+@dataclass(frozen=True)
+class Memory:
+    """Bytes of memory this process can still get, and which limit set it.
+
+    Attributes
+    ----------
+    bytes : int
+    source : str
+        E.g. ``MemAvailable``, ``cgroup memory.max``, ``RLIMIT_AS``.
+    """
+
+    bytes: int
+    source: str
+
+
+@dataclass(frozen=True)
+class Need:
+    """What one scenario (or input) of a command needs.
+
+    Attributes
+    ----------
+    what : str
+        Says what, e.g. ``scenarios/x.yaml: 3.4e+07 samples, 2 sensors``.
+    held, transient : int
+        Bytes kept until the outputs are written, and bytes freed before the
+        next scenario starts.
+    seconds : float
+        Rough wall time.
+    key : str
+        The key or option that sizes it (``dt``, ``--runs``,
+        ``observability.window``), named when the work does not fit.
+    file : str or None
+        The file the key is in (``None`` for a command-line option).
+    hint : str
+        What to do besides changing ``key`` (e.g. ``drop --keep-runs``).
+    runs : int
+        For ``--runs``: the runs asked for (the need grows about linearly
+        with them, which lets the message suggest a count that fits).
+    """
+
+    what: str
+    held: int
+    transient: int
+    seconds: float
+    key: str
+    file: str | None = None
+    hint: str = ""
+    runs: int = 0
+
+
+@dataclass(frozen=True)
+class Plan:
+    """The needs of one command, and their combined peak."""
+
+    command: str
+    needs: tuple[Need, ...] = field(default_factory=tuple)
+
+    @property
+    def peak(self) -> int:
+        """Bytes at the peak: every held part, the largest transient part, and :data:`BASE_BYTES`."""
+        if not self.needs:
+            return BASE_BYTES
+        return BASE_BYTES + sum(n.held for n in self.needs) + max(n.transient for n in self.needs)
+
+    @property
+    def seconds(self) -> float:
+        return float(sum(n.seconds for n in self.needs))
+
+    def largest(self) -> Need:
+        """The need that weighs most in the peak (the one whose key to change)."""
+        return max(self.needs, key=lambda n: n.held + n.transient)
+
+
+# ----------------------------------------------------------------- memory available
+def _read(path: Path) -> str | None:
+    try:
+        with open(path, encoding="ascii", errors="replace") as fh:
+            return fh.read(1 << 20)
+    except (OSError, ValueError):
+        return None
+
+
+def _number(text: str | None) -> int | None:
+    if text is None:
+        return None
+    text = text.strip()
+    if not text or text == "max":
+        return None
+    try:
+        value = int(text.split()[0])
+    except ValueError:
+        return None
+    # cgroup v1 writes "no limit" as a page-rounded 2^63 - 1.
+    return None if value >= 2**62 else value
+
+
+def _status_field(status: str | None, name: str) -> int | None:
+    """A ``kB`` field of ``/proc/self/status`` in bytes."""
+    if status is None:
+        return None
+    for line in status.splitlines():
+        if line.startswith(name + ":"):
+            try:
+                return int(line.split()[1]) * 1024
+            except (IndexError, ValueError):
+                return None
+    return None
+
+
+def _stat_field(text: str | None, name: str) -> int:
+    if text is None:
+        return 0
+    for line in text.splitlines():
+        parts = line.split()
+        if len(parts) == 2 and parts[0] == name:
+            try:
+                return int(parts[1])
+            except ValueError:
+                return 0
+    return 0
+
+
+def _cgroup_dirs(root: Path) -> list[tuple[int, Path]]:
+    """``(version, folder)`` of the process's memory cgroup and its ancestors, innermost first."""
+    membership = _read(root / "proc/self/cgroup")
+    mounts = _read(root / "proc/self/mountinfo")
+    if membership is None or mounts is None:
+        return []
+    v2_path = v1_path = None
+    for line in membership.splitlines():
+        parts = line.split(":", 2)
+        if len(parts) != 3:
+            continue
+        if parts[0] == "0" and parts[1] == "":
+            v2_path = parts[2]
+        elif "memory" in parts[1].split(","):
+            v1_path = parts[2]
+    found: list[tuple[int, Path]] = []
+    for line in mounts.splitlines():
+        # id parent major:minor root mountpoint options ... - fstype source superoptions
+        left, sep, right = line.partition(" - ")
+        if not sep:
+            continue
+        fields, tail = left.split(), right.split()
+        if len(fields) < 5 or not tail:
+            continue
+        mount_root, mount_point, fstype = fields[3], fields[4], tail[0]
+        if fstype == "cgroup2" and v2_path is not None:
+            version, path = 2, v2_path
+        elif fstype == "cgroup" and v1_path is not None and len(tail) > 2 and "memory" in tail[2].split(","):
+            version, path = 1, v1_path
+        else:
+            continue
+        # The cgroup path is relative to the hierarchy's root; the mount shows
+        # the part of it below mount_root (a container sees its own as "/").
+        relative = path[len(mount_root):] if path.startswith(mount_root) and mount_root != "/" else path
+        base = root / mount_point.lstrip("/")
+        here = base / relative.lstrip("/")
+        chain = []
+        while True:
+            chain.append((version, here))
+            if here == base or base not in here.parents:
+                break
+            here = here.parent
+        found.extend(chain)
+    return found
+
+
+def _cgroup_headroom(root: Path) -> tuple[int, str] | None:
+    best: tuple[int, str] | None = None
+    for version, folder in _cgroup_dirs(root):
+        if version == 2:
+            limit = _number(_read(folder / "memory.max"))
+            usage = _number(_read(folder / "memory.current"))
+            name = "cgroup memory.max"
+        else:
+            limit = _number(_read(folder / "memory.limit_in_bytes"))
+            usage = _number(_read(folder / "memory.usage_in_bytes"))
+            name = "cgroup memory.limit_in_bytes"
+        if limit is None:
+            continue
+        stat = _read(folder / "memory.stat")
+        reclaimable = _stat_field(stat, "inactive_file") if version == 2 else _stat_field(stat, "total_inactive_file")
+        free = limit - max(0, (usage or 0) - reclaimable)
+        if best is None or free < best[0]:
+            best = (max(free, 0), name)
+    return best
+
+
+def _rlimit_headroom(root: Path) -> list[tuple[int, str]]:
+    try:
+        import resource
+    except ImportError:  # pragma: no cover - not on POSIX
+        return []
+    status = _read(root / "proc/self/status")
+    out = []
+    for name, field_name in (("RLIMIT_AS", "VmSize"), ("RLIMIT_DATA", "VmData")):
+        which = getattr(resource, name, None)
+        if which is None:
+            continue
+        try:
+            soft, _ = resource.getrlimit(which)
+        except (OSError, ValueError):
+            continue
+        if soft == resource.RLIM_INFINITY or soft < 0:
+            continue
+        used = _status_field(status, field_name) or 0
+        out.append((max(0, soft - used), name))
+    return out
+
+
+def available_memory(root: str | Path = "/") -> Memory | None:
+    """The bytes of memory this process can still allocate, or ``None`` if nothing is known.
+
+    The least of ``MemAvailable``, the cgroup limits minus usage and the
+    resource limits minus current use (see the module docstring).
+
+    Parameters
+    ----------
+    root : path
+        Where ``proc`` and the cgroup mounts are found (``/``; the tests
+        point it at a fake tree). Resource limits are always this
+        process's own.
+    """
+    root = Path(root)
+    candidates: list[tuple[int, str]] = []
+    meminfo = _read(root / "proc/meminfo")
+    value = _status_field(meminfo, "MemAvailable")
+    if value is not None:
+        candidates.append((value, "MemAvailable"))
+    cgroup = _cgroup_headroom(root)
+    if cgroup is not None:
+        candidates.append(cgroup)
+    candidates.extend(_rlimit_headroom(root))
+    cap = os.environ.get("ELECTROLOC_MEMORY", "").strip()
+    if cap:
+        try:
+            candidates.append((int(float(cap)), "ELECTROLOC_MEMORY"))
+        except (ValueError, OverflowError):
+            pass  # not a number: ignored, like an unset variable
+    if not candidates:
+        return None
+    value, source = min(candidates)
+    return Memory(int(value), source)
+
+
+# ---------------------------------------------------------------------- formatting
+def format_bytes(n: float) -> str:
+    """``1.5 GiB``, ``340 MiB``."""
+    if n >= 2**30:
+        return f"{n / 2**30:.1f} GiB"
+    return f"{max(n, 0) / 2**20:.0f} MiB"
+
+
+def format_seconds(s: float) -> str:
+    """``40 s``, ``12 min``, ``3.5 h``."""
+    if s < 90:
+        return f"{s:.0f} s"
+    if s < 5400:
+        return f"{s / 60:.0f} min"
+    return f"{s / 3600:.1f} h"
+
+
+# ---------------------------------------------------------------------- estimates
+def _samples(scenario) -> int:
+    return int(scenario.n_steps) + 1
+
+
+def _channels(names: Iterable[str]) -> int:
+    from .plugins import load_sensor
+
+    return sum(len(load_sensor(n).channels) for n in names)
+
+
+def _specs(scenario, names: Iterable[str] | None):
+    wanted = None if names is None else set(names)
+    return [s for s in scenario.observers if wanted is None or s.name in wanted]
+
+
+def _simulation(scenario) -> tuple[int, int, float]:
+    """Held and transient bytes and seconds of simulating ``scenario`` and writing its tables."""
+    T = _samples(scenario)
+    m = _channels(scenario.sensors)
+    held = T * (SIM_HELD_PER_SAMPLE + SIM_HELD_PER_CHANNEL_SAMPLE * m)
+    write = T * (SIM_WRITE_PER_SAMPLE + SIM_WRITE_PER_CHANNEL_SAMPLE * m)
+    seconds = T * (SIM_SECONDS_PER_SAMPLE + SIM_SECONDS_PER_CHANNEL_SAMPLE * m)
+    return held, write, seconds
+
+
+def _samples_text(scenario) -> str:
+    return f"{_samples(scenario):.3g} samples ({scenario.duration:g} s at dt {scenario.dt:g} s)"
+
+
+def estimate_simulate(scenarios: Sequence) -> Plan:
+    """What ``electroloc simulate`` needs for ``scenarios``."""
+    needs = []
+    for sc in scenarios:
+        held, write, seconds = _simulation(sc)
+        needs.append(Need(f"{sc.path}: {_samples_text(sc)}, {len(sc.sensors)} sensor(s)", held, write, seconds,
+                          "dt", sc.path, "raise dt or shorten duration"))
+    return Plan("simulate", tuple(needs))
+
+
+def estimate_observe(scenarios: Sequence, names: Iterable[str] | None = None) -> Plan:
+    """What ``electroloc observe`` (one noise realisation) needs for ``scenarios``."""
+    names = None if names is None else list(names)
+    needs = []
+    for sc in scenarios:
+        held, write, seconds = _simulation(sc)
+        T = _samples(sc)
+        batch = 0
+        for spec in _specs(sc, names):
+            n = len(spec.initial_estimates)
+            held += T * n * OBS_HELD_PER_RUN_SAMPLE
+            batch = max(batch, T * (n * OBS_WRITE_PER_RUN_SAMPLE + (OBS_BATCH_PER_SAMPLE if n > 1 else 0)))
+            seconds += T * (n * OBS_SECONDS_PER_RUN_SAMPLE + (OBS_SECONDS_PER_BATCH_SAMPLE if n > 1 else 0))
+        runs = sum(len(s.initial_estimates) for s in _specs(sc, names))
+        needs.append(Need(f"{sc.path}: {_samples_text(sc)}, {runs} observer run(s)", held, max(write, batch), seconds,
+                          "dt", sc.path, "raise dt, shorten duration or list fewer initial_estimates"))
+    return Plan("observe", tuple(needs))
+
+
+def estimate_montecarlo(scenarios: Sequence, n_runs: int, names: Iterable[str] | None = None,
+                        keep_runs: bool = False) -> Plan:
+    """What ``electroloc observe --runs N [--keep-runs]`` needs for ``scenarios``."""
+    from .plugins import load_sensor
+
+    names = None if names is None else list(names)
+    N = int(n_runs)
+    needs = []
+    for sc in scenarios:
+        T = _samples(sc)
+        held, write, seconds = _simulation(sc)
+        specs = _specs(sc, names)
+        batches = sum(len(s.initial_estimates) for s in specs)
+        widest = max((len(load_sensor(s.sensor).channels) for s in specs), default=0)
+        per_sensor = max((sum(len(o.initial_estimates) for o in specs if o.sensor == s.sensor) for s in specs),
+                         default=0)
+        held += T * batches * MC_SUMMARY_PER_SAMPLE
+        transient = T * N * (MC_REALISATION_PER_CHANNEL * widest + MC_FLAGS_PER_RUN_SAMPLE * per_sensor)
+        seconds += T * N * batches * MC_SECONDS_PER_RUN_SAMPLE + T * batches * OBS_SECONDS_PER_BATCH_SAMPLE
+        if keep_runs:
+            held += T * N * batches * MC_KEEP_HELD_PER_RUN_SAMPLE
+            transient = max(transient, T * N * batches * MC_KEEP_WRITE_PER_RUN_SAMPLE)
+            seconds += T * N * batches * MC_KEEP_SECONDS_PER_RUN_SAMPLE
+        needs.append(Need(f"{sc.path}: {N} runs x {batches} observer run(s) x {T:.3g} samples",
+                          held, max(write, transient), seconds, "--runs", None,
+                          "drop --keep-runs" if keep_runs else "", runs=N))
+    return Plan("observe --runs", tuple(needs))
+
+
+def estimate_observability(scenarios: Sequence, order: int | None = None) -> Plan:
+    """What ``electroloc observability [--order N]`` needs for ``scenarios``.
+
+    Memory: per observer and sample the analysis' arrays and table (held),
+    and at most one of the Lie matrix's evaluation chunk or one search
+    window's grid block and least-squares arrays (transient). Time: the
+    pair search, window by window, and building the Lie derivatives (once
+    per sensor and order).
+    """
+    from .observability.lie import CHUNK
+    from .observability.pairs import GRID_BLOCK_BYTES
+    from .plugins import load_sensor
+
+    needs = []
+    built: set[tuple[str, int]] = set()
+    for sc in scenarios:
+        T = _samples(sc)
+        settings = sc.observability
+        k = int(order if order is not None else settings.order)
+        held, _, seconds = _simulation(sc)  # the true trajectory; no simulation tables are written
+        window = max(1, int(round(settings.window / sc.dt)))
+        windows = max(0, (T - 1) // window)
+        transient = GRID_BLOCK_BYTES
+        for spec in sc.observers:
+            model = load_sensor(spec.sensor)
+            m = len(model.channels)
+            symbolic = model.supports("symbolic")
+            held += T * OBSERV_HELD_PER_OBSERVER_SAMPLE
+            lie = min(T, CHUNK) * (k + 1) * m * 2 * OBSERV_PER_LIE_ENTRY if symbolic else 0
+            search = (window + 1) * m * SEARCH_PER_WINDOW_CHANNEL_SAMPLE
+            transient = max(transient, GRID_BLOCK_BYTES + max(lie, search))
+            seconds += windows * (SEARCH_SECONDS_PER_WINDOW
+                                  + window * SEARCH_SECONDS_PER_SAMPLE * settings.search_starts)
+            if symbolic and (model.name, k) not in built:
+                built.add((model.name, k))
+                seconds += LIE_SECONDS.get(k, LIE_SECONDS[max(LIE_SECONDS)])
+        needs.append(Need(f"{sc.path}: {_samples_text(sc)}, {len(sc.observers)} observer(s), order {k}, "
+                          f"{windows} search window(s) of {window + 1} samples", held, transient, seconds, "dt",
+                          sc.path, "raise dt or shorten duration"))
+    return Plan("observability", tuple(needs))
+
+
+def estimate_log(path: str | Path, key: str = "LOG") -> Plan:
+    """What reading the log ``path`` needs (``estimate``, ``calibrate``), from its size on disk."""
+    p = Path(path)
+    try:
+        size = p.stat().st_size
+    except OSError:
+        return Plan("log", ())
+    per = LOG_PER_PARQUET_BYTE if p.suffix.lower() == ".parquet" else LOG_PER_CSV_BYTE
+    return Plan("log", (Need(f"{path}: {format_bytes(size)} on disk", size * per, 0, size * 1e-7, key, None,
+                             "split the log, or use a larger dt when recording"),))
+
+
+# ----------------------------------------------------------------------- checking
+def check(plan: Plan, memory: Memory | None = ..., fraction: float = USABLE_FRACTION) -> None:
+    """Refuse ``plan`` if its peak exceeds ``fraction`` of the memory available.
+
+    Parameters
+    ----------
+    plan : Plan
+    memory : Memory or None
+        Default: :func:`available_memory` now. ``None``: nothing is known,
+        nothing is refused.
+
+    Raises
+    ------
+    ResourceError
+        One line: the command, the need and what is available, and the key
+        of the scenario (or option) that weighs most, with what to do.
+    """
+    if memory is ...:
+        memory = available_memory()
+    if memory is None or not plan.needs:
+        return
+    budget = fraction * memory.bytes
+    peak = plan.peak
+    if peak <= budget:
+        return
+    big = plan.largest()
+    where = f"{big.file}: {big.key}" if big.file else big.key
+    text = (f"{where}: {plan.command} would need about {format_bytes(peak)} of memory "
+            f"({big.what}), and {format_bytes(memory.bytes)} is available ({memory.source})")
+    if big.key == "--runs":
+        # Memory grows about linearly with the runs: suggest a count that fits.
+        fixed = BASE_BYTES + sum(n.held for n in plan.needs if n is not big)
+        share = max(peak - fixed, 1)
+        room = budget - fixed
+        most = int(math.floor(big.runs * room / share)) if room > 0 else 0
+        text += f"; use at most about {most} runs" if most >= 1 else "; even one run does not fit"
+        if big.hint:
+            text += f" or {big.hint}"
+    elif big.hint:
+        text += f"; {big.hint}"
+    raise ResourceError(text, key=big.key, needed=float(peak), available=float(memory.bytes))
+
+
+def note(plan: Plan, threshold: float = 60.0) -> str | None:
+    """A line saying how long ``plan`` should take, when that is more than ``threshold`` seconds."""
+    if plan.seconds <= threshold:
+        return None
+    return (f"{plan.command}: about {format_seconds(plan.seconds)} of work expected "
+            f"(peak memory about {format_bytes(plan.peak)})")
