@@ -36,6 +36,8 @@ from .errors import OutputError
 
 #: The record's file name inside an output folder.
 RUN_FILE = "run.json"
+#: The largest run record ``rerun`` reads (it holds copies of the inputs, logs of up to 2 GiB included).
+MAX_RECORD_BYTES = 3 * 2**30
 #: The record's format tag; bumped when a field changes meaning.
 RUN_FORMAT = "electroloc-run/1"
 #: Distributions whose versions every record states (None when not installed).
@@ -328,6 +330,15 @@ def read_run_record(folder: str | Path) -> dict[str, Any]:
     folder = Path(folder)
     path = folder / RUN_FILE
     try:
+        size = path.stat().st_size
+        if size > MAX_RECORD_BYTES:
+            raise OutputError(f"{path}: is {size / 2**30:.1f} GiB, larger than a run record may be "
+                              f"({MAX_RECORD_BYTES // 2**30} GiB)")
+        from .resources import Need, Plan, check
+
+        # The text, the parsed record and the decoded copies of the inputs.
+        check(Plan("rerun", (Need(f"{path}: {size / 2**20:.0f} MiB", 4 * size, 0, 0.0, "FOLDER", None,
+                                  "re-run on a machine with more memory"),)))
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
         raise OutputError(f"{folder}: holds no {RUN_FILE}, so there is no record to re-run "
@@ -338,6 +349,8 @@ def read_run_record(folder: str | Path) -> dict[str, Any]:
         record = json.loads(text)
     except json.JSONDecodeError as exc:
         raise OutputError(f"{path}: is not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except RecursionError:
+        raise OutputError(f"{path}: is nested too deeply to be a run record") from None
     if not isinstance(record, dict) or record.get("format") != RUN_FORMAT:
         found = record.get("format") if isinstance(record, dict) else type(record).__name__
         raise OutputError(f"{path}: is not an electroloc run record of format {RUN_FORMAT} (found {found!r})")

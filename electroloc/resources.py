@@ -35,11 +35,10 @@ The rule and every coefficient are in ``docs/limits.md``.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 from .errors import ResourceError
 
@@ -145,9 +144,6 @@ class Need:
         The file the key is in (``None`` for a command-line option).
     hint : str
         What to do besides changing ``key`` (e.g. ``drop --keep-runs``).
-    runs : int
-        For ``--runs``: the runs asked for (the need grows about linearly
-        with them, which lets the message suggest a count that fits).
     """
 
     what: str
@@ -157,15 +153,25 @@ class Need:
     key: str
     file: str | None = None
     hint: str = ""
-    runs: int = 0
 
 
 @dataclass(frozen=True)
 class Plan:
-    """The needs of one command, and their combined peak."""
+    """The needs of one command, and their combined peak.
+
+    Attributes
+    ----------
+    command : str
+    needs : tuple of Need
+    runs : int
+        For ``observe --runs``: the runs asked for; with ``resize``, the
+        plan for another count, so that a refusal can suggest one that fits.
+    """
 
     command: str
     needs: tuple[Need, ...] = field(default_factory=tuple)
+    runs: int = 0
+    resize: Callable[[int], "Plan"] | None = field(default=None, repr=False, compare=False)
 
     @property
     def peak(self) -> int:
@@ -420,12 +426,16 @@ def estimate_observe(scenarios: Sequence, names: Iterable[str] | None = None) ->
     for sc in scenarios:
         held, write, seconds = _simulation(sc)
         T = _samples(sc)
-        batch = 0
+        # The estimates table of all the observers is built at once; one
+        # batch's per-sample record at a time.
+        batch = table = 0
         for spec in _specs(sc, names):
             n = len(spec.initial_estimates)
             held += T * n * OBS_HELD_PER_RUN_SAMPLE
-            batch = max(batch, T * (n * OBS_WRITE_PER_RUN_SAMPLE + (OBS_BATCH_PER_SAMPLE if n > 1 else 0)))
+            table += T * n * OBS_WRITE_PER_RUN_SAMPLE
+            batch = max(batch, T * OBS_BATCH_PER_SAMPLE if n > 1 else 0)
             seconds += T * (n * OBS_SECONDS_PER_RUN_SAMPLE + (OBS_SECONDS_PER_BATCH_SAMPLE if n > 1 else 0))
+        batch += table
         runs = sum(len(s.initial_estimates) for s in _specs(sc, names))
         needs.append(Need(f"{sc.path}: {_samples_text(sc)}, {runs} observer run(s)", held, max(write, batch), seconds,
                           "dt", sc.path, "raise dt, shorten duration or list fewer initial_estimates"))
@@ -457,8 +467,9 @@ def estimate_montecarlo(scenarios: Sequence, n_runs: int, names: Iterable[str] |
             seconds += T * N * batches * MC_KEEP_SECONDS_PER_RUN_SAMPLE
         needs.append(Need(f"{sc.path}: {N} runs x {batches} observer run(s) x {T:.3g} samples",
                           held, max(write, transient), seconds, "--runs", None,
-                          "drop --keep-runs" if keep_runs else "", runs=N))
-    return Plan("observe --runs", tuple(needs))
+                          "drop --keep-runs" if keep_runs else ""))
+    return Plan("observe --runs", tuple(needs), N,
+                lambda n: estimate_montecarlo(scenarios, n, names, keep_runs))
 
 
 def estimate_observability(scenarios: Sequence, order: int | None = None) -> Plan:
@@ -544,18 +555,26 @@ def check(plan: Plan, memory: Memory | None = ..., fraction: float = USABLE_FRAC
     where = f"{big.file}: {big.key}" if big.file else big.key
     text = (f"{where}: {plan.command} would need about {format_bytes(peak)} of memory "
             f"({big.what}), and {format_bytes(memory.bytes)} is available ({memory.source})")
-    if big.key == "--runs":
-        # Memory grows about linearly with the runs: suggest a count that fits.
-        fixed = BASE_BYTES + sum(n.held for n in plan.needs if n is not big)
-        share = max(peak - fixed, 1)
-        room = budget - fixed
-        most = int(math.floor(big.runs * room / share)) if room > 0 else 0
+    if big.key == "--runs" and plan.resize is not None:
+        most = _most_runs(plan, budget)
         text += f"; use at most about {most} runs" if most >= 1 else "; even one run does not fit"
         if big.hint:
             text += f" or {big.hint}"
     elif big.hint:
         text += f"; {big.hint}"
     raise ResourceError(text, key=big.key, needed=float(peak), available=float(memory.bytes))
+
+
+def _most_runs(plan: Plan, budget: float) -> int:
+    """The largest run count whose plan fits ``budget`` (0 if none does), by bisection on the plan."""
+    lo, hi = 0, plan.runs
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if plan.resize(mid).peak <= budget:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
 
 
 def note(plan: Plan, threshold: float = 60.0) -> str | None:

@@ -573,7 +573,7 @@ def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool) -> 
         # lock onto a wrong state for good; a tiny Q does not.
         if not np.isfinite(eig).all() or eig.min() <= 0:
             raise ScenarioError(file, key, f"must be positive definite (smallest eigenvalue {eig.min():.3g})")
-        if eig.max() / eig.min() > 1e30:
+        if eig.max() > 1e30 * eig.min():
             raise ScenarioError(file, key, "is too badly conditioned (eigenvalue ratio above 1e30)")
     return tuple(tuple(float(v) for v in row) for row in mat)
 

@@ -63,15 +63,19 @@ def _loader():
         first: [(tag, rx) for tag, rx in resolvers if tag not in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float")]
         for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
     }
+    # The YAML 1.1 spellings 0x1f, 0o17 and 0b101 resolve here too, so that
+    # construct_number refuses them with a hint instead of reading a string.
     number = re.compile(r"^(?:[-+]?(?:0|[1-9][0-9_]*)|[-+]?(?:\.[0-9]+|[0-9][0-9_]*(?:\.[0-9_]*)?)(?:[eE][-+]?[0-9]+)?"
-                        r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$")
+                        r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN)|[-+]?0[xXoObB][0-9a-fA-F_]+)$")
     StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", number, list("-+0123456789."))
 
     def construct_number(loader, node):
         text = loader.construct_scalar(node)
         if _AMBIGUOUS_INT.match(text):
-            raise _Refused(f"'{text[:20]}' is ambiguous (YAML 1.1 reads a leading 0 as octal): write it without the "
-                           "leading zero", node.start_mark.line + 1)
+            how = ("YAML 1.1 reads a leading 0 as octal): write it without the leading zero"
+                   if text.lstrip("+-")[1:2].isdigit() or text.lstrip("+-")[1:2] == "_" else
+                   "YAML 1.1 and 1.2 read a base prefix differently): write the number in decimal")
+            raise _Refused(f"'{text[:20]}' is ambiguous ({how}", node.start_mark.line + 1)
         if _INT.match(text):
             digits = text.lstrip("+-").replace("_", "")
             if len(digits) > MAX_DIGITS:

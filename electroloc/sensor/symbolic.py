@@ -27,7 +27,7 @@ from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping
 
 import numpy as np
 
-from ..errors import PluginError
+from ..errors import PluginError, shown
 from .base import BoundSensor, SensorModel
 from .parameters import PHYSICAL_KEYS
 
@@ -251,13 +251,16 @@ class SymbolicSensor(SensorModel):
 
             s = symbols()
             limit = guarded(self, f"the far-field limit of '{channel}'", sp.limit, self.symbolic[channel], s.d, sp.oo)
-            if limit.has(sp.oo, -sp.oo, sp.zoo, sp.nan) or limit.has(sp.Limit) or s.d in limit.free_symbols:
+            # AccumBounds: a limit that oscillates (sin(d)) has a range, not a value.
+            if not isinstance(limit, sp.Expr) or limit.has(sp.oo, -sp.oo, sp.zoo, sp.nan, sp.Limit, sp.AccumBounds) \
+                    or s.d in limit.free_symbols:
                 raise PluginError(f"sensor '{self.name}': the far-field limit (d -> inf) of channel '{channel}' "
                                   f"is not finite; detection needs a finite free value")
             if s.alpha in limit.free_symbols:
                 raise PluginError(f"sensor '{self.name}': the far-field limit (d -> inf) of channel '{channel}' "
                                   "depends on alpha; a free value must not depend on the heading")
-            self._free_fns[channel] = sp.lambdify(self.parameter_symbols(), limit, modules="math")
+            self._free_fns[channel] = guarded(self, f"compiling the far-field value of '{channel}'", sp.lambdify,
+                                              self.parameter_symbols(), limit, "math")
         return self._free_fns[channel]
 
     def _bind(self, values: dict[str, float | int]) -> "SymbolicBound":
@@ -308,7 +311,7 @@ class SymbolicBound(BoundSensor):
                     value = float(value)
                 except (TypeError, ValueError):
                     raise PluginError(f"sensor '{model.name}': the far-field value of '{c}' is not a real number "
-                                      f"({value})") from None
+                                      f"({shown(value)})") from None
                 if not math.isfinite(value):
                     raise PluginError(f"sensor '{model.name}': the far-field value of '{c}' is not finite")
                 out.append(value)
