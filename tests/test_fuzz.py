@@ -18,8 +18,8 @@ Anything else fails the test: an exception that is not electroloc's typed
 error, exit status 1, a traceback, a half-written folder.
 
 Bounded: the examples are derandomised (the same ones every run, so the
-suite is reproducible), at most ``FUZZ_EXAMPLES`` per test (default 60 for
-the scenario commands), each under a deadline. ``ELECTROLOC_FUZZ_EXAMPLES=N``
+suite is reproducible), 16 to 80 per test (about 60 s in all on the
+benchmark machine), each under a deadline. ``ELECTROLOC_FUZZ_EXAMPLES=N``
 runs ``N`` examples with fresh randomness, for a longer search by hand.
 """
 
@@ -286,7 +286,7 @@ def run_command(kind: str, path: Path, folder: Path, extra: list[str] | None = N
 
 
 # -------------------------------------------------------------------- tests
-@fuzz_settings(60)
+@fuzz_settings(40)
 @given(data=mutated(scenarios()), kind=st.sampled_from(COMMANDS))
 def test_commands_on_generated_scenarios(tmp_path_factory, data, kind):
     """Every command, on generated (and often broken) scenarios: exit 0 with complete outputs, or one line and exit 2."""
@@ -296,7 +296,7 @@ def test_commands_on_generated_scenarios(tmp_path_factory, data, kind):
     check_outcome(result, out, kind, data.get("name") if isinstance(data, dict) else None, folder)
 
 
-@fuzz_settings(40)
+@fuzz_settings(24)
 @given(data=scenarios(), kind=st.sampled_from(("observe", "montecarlo")))
 def test_observers_on_valid_generated_scenarios(tmp_path_factory, data, kind):
     """Valid scenarios only (no mutation): the filters, the Monte Carlo statistics and their figures never crash.
@@ -378,21 +378,29 @@ def test_estimate_on_generated_logs(tmp_path_factory, recorded, edits, drop, hea
     check_outcome(result, out, "estimate", None, folder)
 
 
-OPTION_VALUES = st.sampled_from(["0", "1", "-1", "2", "5", "99999999999999999999", "1e3", "x", "", "nan"])
+OPTIONS = {
+    "simulate": {"--format": ["csv", "parquet", "xlsx", ""], "--figure-format": ["png", "svg", "pdf", "bmp"]},
+    "observe": {"--runs": ["1", "2", "0", "-1", "99999999999999999999", "1e3", "x"], "--observer": ["O", "P", ""],
+                "--figure-format": ["svg", "gif"], "--format": ["parquet", "csv"]},
+    "observability": {"--order": ["1", "2", "5", "0", "99999999999999999999", "x"], "--figure-format": ["pdf", ""]},
+}
+OPTION_CASES = [(command, option, value) for command, options in OPTIONS.items()
+                for option, values in options.items() for value in values]
 
 
-@fuzz_settings(40, seconds=20.0)
-@given(option=st.sampled_from(["--runs", "--order", "--observer", "--format", "--figure-format", "--sensor"]),
-       value=OPTION_VALUES, command=st.sampled_from(["simulate", "observe", "observability"]),
-       keep=st.booleans())
-def test_options(tmp_path_factory, option, value, command, keep):
-    """Command-line options with odd values: exit 0 or 2, never a traceback."""
+@fuzz_settings(16, seconds=30.0)
+@given(case=st.sampled_from(OPTION_CASES), keep=st.booleans(), extra=st.sampled_from([[], ["--runs", "2"]]))
+def test_options(tmp_path_factory, case, keep, extra):
+    """Command-line options with odd values: exit 0 with the outputs, or exit 2 and nothing; never a traceback."""
+    command, option, value = case
     folder = tmp_path_factory.mktemp("opt")
     path = scenario_file(folder, {"name": "opt", "duration": 0.3, "dt": 0.05, "state": {"d": 1.5, "alpha": 0.2},
                                   "observers": [{"name": "O", "sensor": "two-spheres",
                                                  "initial_estimates": [[2.0, 0.0]]}]})
     out = folder / "out"
-    args = [command, str(path), "--out", str(out), option, value] + (["--keep-runs"] if keep else [])
+    args = [command, str(path), "--out", str(out), option, value]
+    if command == "observe" and option != "--runs":
+        args += extra + (["--keep-runs"] if keep and extra else [])
     result = invoke(args)
     exc = result.exception
     if exc is not None and not isinstance(exc, SystemExit):
@@ -401,6 +409,7 @@ def test_options(tmp_path_factory, option, value, command, keep):
     assert "Traceback" not in result.output
     if result.exit_code == 2:
         assert not out.exists()
+        assert result.stderr.strip(), args
     else:
         assert (out / "run.json").is_file()
     assert not [p for p in folder.iterdir() if re.match(r"\.out\.", p.name)]

@@ -382,44 +382,47 @@ def run_filter(
     record = [] if keep else None
     active_log = np.zeros((T, n_runs), dtype=bool) if keep else None
     diverged_log = np.zeros((T, n_runs), dtype=bool) if keep else None
-    for k in range(T):
-        if scalar:
-            active = k >= first
-            if k == first and not initial_ok:
-                diverged = True
-            if active and not diverged:
-                new = state if k == first else filt.predict(state, k - 1)
-                if not any(v != v for v in rows[k]):  # a missing channel (NaN): predict through
-                    new = filt.update(new, rows[k])
-                if new.healthy():
-                    state = new
-                else:
+    # Non-finite numbers are the health check's business (the run is flagged
+    # diverged), not numpy warnings on the user's terminal.
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        for k in range(T):
+            if scalar:
+                active = k >= first
+                if k == first and not initial_ok:
                     diverged = True
-        else:
-            active = k >= start
-            diverged = diverged | ((k == start) & ~initial_ok)
-            live = active & ~diverged
-            if live.any():
-                moving = live & (k > start)
-                new = filt.predict(state, k - 1).select(moving, state) if moving.any() else state
-                yk = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
-                missing = np.isnan(y[k]).any(axis=-1)
-                if np.all(missing):
-                    pass  # no measurement at this sample: predict through
-                elif np.any(missing):
-                    filled = [np.where(missing, 0.0, v) for v in yk] if per_run else yk
-                    new = filt.update(new, filled).select(~missing, new)
-                else:
-                    new = filt.update(new, yk)
-                ok = new.healthy()
-                diverged = diverged | (live & ~ok)
-                state = new.select(live & ok, state)
-        if keep:
-            record.append(state.components())
-            active_log[k] = active
-            diverged_log[k] = diverged
-        if callback is not None:
-            callback(k, state, active, diverged)
+                if active and not diverged:
+                    new = state if k == first else filt.predict(state, k - 1)
+                    if not any(v != v for v in rows[k]):  # a missing channel (NaN): predict through
+                        new = filt.update(new, rows[k])
+                    if new.healthy():
+                        state = new
+                    else:
+                        diverged = True
+            else:
+                active = k >= start
+                diverged = diverged | ((k == start) & ~initial_ok)
+                live = active & ~diverged
+                if live.any():
+                    moving = live & (k > start)
+                    new = filt.predict(state, k - 1).select(moving, state) if moving.any() else state
+                    yk = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
+                    missing = np.isnan(y[k]).any(axis=-1)
+                    if np.all(missing):
+                        pass  # no measurement at this sample: predict through
+                    elif np.any(missing):
+                        filled = [np.where(missing, 0.0, v) for v in yk] if per_run else yk
+                        new = filt.update(new, filled).select(~missing, new)
+                    else:
+                        new = filt.update(new, yk)
+                    ok = new.healthy()
+                    diverged = diverged | (live & ~ok)
+                    state = new.select(live & ok, state)
+            if keep:
+                record.append(state.components())
+                active_log[k] = active
+                diverged_log[k] = diverged
+            if callback is not None:
+                callback(k, state, active, diverged)
     if not keep:
         return None
     comps = np.array(record, dtype=np.float64).reshape(T, 6, n_runs)
