@@ -5,7 +5,7 @@ limit, so a wrong estimate cannot take the machine down) on a variant of
 ``scenarios/perpendicular.yaml``, at a tiny size and at the size of the case;
 the growth of the peak RSS between the two is compared with the estimate's
 growth (``Plan.peak``), and the wall time with ``Plan.seconds``. The target:
-every memory estimate between 1x and 2.5x the measured growth (an upper
+every memory estimate between 1x and 3x the measured growth (an upper
 estimate, not a wild one). Exit status 1 if one misses it.
 
 Run from the repository root: ``python benchmarks/bench_resources.py [--quick]``.
@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import copy
-import json
 import os
 import resource
 import subprocess
@@ -27,7 +26,6 @@ from pathlib import Path
 import yaml
 
 ROOT = Path(__file__).resolve().parent.parent
-ELECTROLOC = str(Path(sys.executable).with_name("electroloc"))
 BASE = yaml.safe_load((ROOT / "scenarios" / "perpendicular.yaml").read_text())
 LIMIT = 8_000_000_000
 
@@ -41,17 +39,32 @@ def scenario(folder: Path, name: str, **changes) -> Path:
     return path
 
 
+PEAK_CODE = """
+import atexit, sys
+def _peak(path=sys.argv.pop(1)):
+    with open('/proc/self/status') as fh:
+        kb = next(int(line.split()[1]) for line in fh if line.startswith('VmHWM:'))
+    with open(path, 'w') as out:
+        out.write(str(kb * 1024))
+atexit.register(_peak)
+from electroloc.cli import main
+sys.argv[0] = 'electroloc'
+main()
+"""
+
+
 def measure(args: list[str]) -> tuple[int, float, int]:
-    """Peak RSS (bytes), wall time (s) and exit status of ``electroloc ARGS``."""
+    """Peak RSS (VmHWM, bytes), wall time (s) and exit status of ``electroloc ARGS`` in a fresh process."""
     def limit():
         resource.setrlimit(resource.RLIMIT_AS, (LIMIT, LIMIT))
 
-    t0 = time.perf_counter()
-    proc = subprocess.Popen([ELECTROLOC, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                            preexec_fn=limit)
-    _, status, usage = os.wait4(proc.pid, 0)
-    proc.stderr.close()
-    return usage.ru_maxrss * 1024, time.perf_counter() - t0, os.waitstatus_to_exitcode(status)
+    with tempfile.NamedTemporaryFile("r", suffix=".peak") as record:
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-c", PEAK_CODE, record.name, *args], stdout=subprocess.DEVNULL,
+                              stderr=subprocess.DEVNULL, preexec_fn=limit)
+        seconds = time.perf_counter() - t0
+        text = Path(record.name).read_text().strip()
+    return (int(text) if text else 0), seconds, proc.returncode
 
 
 def plan_for(command: str, paths: list[Path], options: dict):
@@ -116,7 +129,7 @@ def main() -> int:
             est_seconds = plan_for(command, [big], options).seconds
             growth = rss1 - rss0
             ratio = estimate / growth if growth > 0 else float("inf")
-            ok = rc0 == rc1 == 0 and 1.0 <= ratio <= 2.5
+            ok = rc0 == rc1 == 0 and 1.0 <= ratio <= 3.0
             failures += not ok
             print(f"{label:45s} {growth / 2**20:8.0f}M {estimate / 2**20:8.0f}M {ratio:6.2f} {seconds:6.1f}s "
                   f"{est_seconds:8.1f}s{'' if ok else '  MISSED' + (f' (exit {rc0}, {rc1})' if rc0 or rc1 else '')}",

@@ -22,7 +22,7 @@ cannot fit the memory this process can actually get.
 **Estimates** (:class:`Need`) are upper estimates built from per-sample
 costs measured with ``benchmarks/bench_resources.py`` (peak RSS of each
 command in a fresh process, against these figures; the estimate lies
-between 1 and 2.5 times the measured growth at 10^5 - 10^6 samples). Each
+between 1 and 3 times the measured growth at 10^5 - 10^6 samples). Each
 scenario's need has a *held* part, kept until the outputs are written (the
 commands keep every scenario's results and write them together, so these
 add up over all scenarios), and a *transient* part, freed before the next

@@ -101,12 +101,10 @@ def test_a_container_sees_its_own_cgroup_as_the_root(tmp_path):
 def test_the_data_limit_counts_and_the_user_can_cap(tmp_path, monkeypatch):
     root = fake_tree(tmp_path, meminfo_kb=64 * 1024 * 1024)
     soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
-    limit = 3 * GiB  # of which the fake status says 50,000 kB are in use
+    used = int(open("/proc/self/status").read().split("VmData:")[1].split()[0]) * 1024
+    limit = used + 3 * GiB  # room for this process; the fake status says 50,000 kB are in use
     if hard != resource.RLIM_INFINITY and hard < limit:
         pytest.skip("the hard data limit is lower than the test needs")
-    used = int(open("/proc/self/status").read().split("VmData:")[1].split()[0]) * 1024
-    if used > limit // 2:
-        pytest.skip("this process already uses much of the data limit the test would set")
     resource.setrlimit(resource.RLIMIT_DATA, (limit, hard))
     try:
         assert available_memory(root) == Memory(limit - 50_000 * 1024, "RLIMIT_DATA")
@@ -196,14 +194,29 @@ def test_a_long_job_says_how_long(tmp_path):
 
 
 # ------------------------------------------------------ the estimates against measurements
-def _peak_rss(args: list[str]) -> int:
-    proc = subprocess.Popen([sys.executable, "-m", "electroloc.cli", *args], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, env={**os.environ, "MPLBACKEND": "Agg"})
-    _, status, usage = os.wait4(proc.pid, 0)
-    err = proc.stderr.read().decode()
-    proc.stderr.close()
-    assert os.waitstatus_to_exitcode(status) == 0, err[-2000:]
-    return usage.ru_maxrss * 1024
+#: Runs the command line, then writes the process's peak resident memory (VmHWM, bytes) to argv[1].
+#: VmHWM belongs to the process's own address space: unlike ru_maxrss it does not
+#: inherit the peak of the (large) test process the child was forked from.
+PEAK_CODE = """
+import atexit, sys
+def _peak(path=sys.argv.pop(1)):
+    with open('/proc/self/status') as fh:
+        kb = next(int(line.split()[1]) for line in fh if line.startswith('VmHWM:'))
+    with open(path, 'w') as out:
+        out.write(str(kb * 1024))
+atexit.register(_peak)
+from electroloc.cli import main
+sys.argv[0] = 'electroloc'
+main()
+"""
+
+
+def _peak_rss(args: list[str], scratch: Path) -> int:
+    record = scratch / f"peak-{len(list(scratch.iterdir()))}"
+    proc = subprocess.run([sys.executable, "-c", PEAK_CODE, str(record), *args], capture_output=True, text=True,
+                          env={**os.environ, "MPLBACKEND": "Agg"}, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    return int(record.read_text())
 
 
 def test_keep_runs_estimate_is_an_upper_bound_of_the_measured_peak(tmp_path):
@@ -216,8 +229,9 @@ def test_keep_runs_estimate_is_an_upper_bound_of_the_measured_peak(tmp_path):
     path = tmp_path / "s.yaml"
     path.write_text(yaml.safe_dump(data))
     runs = 150
-    base = _peak_rss(["observe", str(path), "--runs", "2", "--keep-runs", "--out", str(tmp_path / "a")])
-    peak = _peak_rss(["observe", str(path), "--runs", str(runs), "--keep-runs", "--out", str(tmp_path / "b")])
+    base = _peak_rss(["observe", str(path), "--runs", "2", "--keep-runs", "--out", str(tmp_path / "a")], tmp_path)
+    peak = _peak_rss(["observe", str(path), "--runs", str(runs), "--keep-runs", "--out", str(tmp_path / "b")],
+                     tmp_path)
     sc = load_scenario(path)
     estimate = resources.estimate_montecarlo([sc], runs, None, True).peak - resources.BASE_BYTES
     growth = peak - base
