@@ -14,7 +14,7 @@ from pathlib import Path
 
 import click
 
-from .errors import ElectrolocError
+from .errors import ElectrolocError, shown
 from .interrupts import Interrupted, signals_as_exceptions
 from .outputs import FIGURE_FORMATS
 from .progress import ProgressBar
@@ -470,13 +470,13 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     if observers:
         unknown = [n for n in observers if n not in {o.name for o in cfg.observers}]
         if unknown:
-            raise ElectrolocError(f"--observer: {config} declares no observer '{unknown[0]}'")
+            raise ElectrolocError(f"--observer: {config} declares no observer {shown(unknown[0])}")
     if sensor is None:
         if len(sensors) > 1:
             raise ElectrolocError(f"--sensor: {config}'s observers use {', '.join(sensors)}; say which one the log holds")
         sensor = sensors[0]
     elif sensor not in sensors:
-        raise ElectrolocError(f"--sensor: no observer of {config} uses '{sensor}'")
+        raise ElectrolocError(f"--sensor: no observer of {config} uses {shown(sensor)}")
     model = load_sensor(sensor)
     first = next(o for o in cfg.observers if o.sensor == sensor)
     free = None
@@ -586,11 +586,11 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
         for item in params:
             key, sep, raw = item.partition("=")
             if not sep:
-                raise click.BadParameter(f"'{item}' is not KEY=VALUE", param_hint="--param")
+                raise click.BadParameter(f"{shown(item)} is not KEY=VALUE", param_hint="--param")
             try:
                 values[key.strip()] = int(raw) if raw.strip().isdigit() else float(raw)
             except ValueError:
-                raise click.BadParameter(f"'{item}': the value is not a number", param_hint="--param") from None
+                raise click.BadParameter(f"{shown(item)}: the value is not a number", param_hint="--param") from None
         from .plugins import load_sensor
 
         m = load_sensor(model)

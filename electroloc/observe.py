@@ -14,7 +14,7 @@ from typing import Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from . import metrics
-from .errors import ElectrolocError
+from .errors import ElectrolocError, shown
 from .estimate import Estimation, ObserverRun, build_filter, detection_start, estimate
 from .estimate import estimates_table as _estimates_table
 from .logs import Log
@@ -76,7 +76,7 @@ def check_observer_names(scenarios: Sequence[Scenario], names: Iterable[str] | N
         if not sc.observers:
             raise sc.error("observers", "declares no observer, so there is nothing to observe")
         if names and not any(o.name in names for o in sc.observers):
-            raise sc.error("observers", f"declares none of the observers asked for ({', '.join(names)}); "
+            raise sc.error("observers", f"declares none of the observers asked for ({shown(', '.join(names))[1:-1]}); "
                                         f"it declares {', '.join(o.name for o in sc.observers)}")
     if not names:
         return None
@@ -84,7 +84,7 @@ def check_observer_names(scenarios: Sequence[Scenario], names: Iterable[str] | N
     unknown = [n for n in names if n not in declared]
     if unknown:
         listed = ", ".join(declared) if declared else "none"
-        raise ElectrolocError(f"--observer: unknown observer '{unknown[0]}'; the scenarios declare: {listed}")
+        raise ElectrolocError(f"--observer: unknown observer {shown(unknown[0])}; the scenarios declare: {listed}")
     return names
 
 
