@@ -10,7 +10,7 @@ time does not grow with N. The verdict is on the CPU time per run, which
 other jobs on a shared machine do not stretch as they stretch the wall
 time (CPU / wall below 1: the process waited for a core; above 1: more than
 one thread at work). Also printed: the runs per second and electroloc's own
-memory estimate (:func:`electroloc.montecarlo.memory_estimate`) against the
+memory estimate (the peak of :func:`electroloc.resources.estimate_montecarlo`) against the
 measured peak.
 
 ``--busy`` keeps the other core of a 2-core machine busy with a spinning
@@ -79,7 +79,7 @@ def main() -> int:
     opts = parser.parse_args()
 
     from electroloc import load_scenario
-    from electroloc.montecarlo import memory_estimate
+    from electroloc.resources import estimate_montecarlo
 
     scenario = load_scenario(SCENARIO)
     env = dict(os.environ)
@@ -113,7 +113,7 @@ def main() -> int:
             per_run.append(per_cpu)
             print(f"{n:7d} {m['wall']:7.1f} {m['cpu']:7.1f} {m['cpu'] / m['wall']:8.2f} {per * 1e3:11.2f} "
                   f"{1 / per:7.0f} {per_cpu * 1e3:10.2f} {1 / per_cpu:10.0f} {per_cpu / per_run[0]:12.2f} "
-                  f"{m['rss'] / 2**20:6.0f} MB {memory_estimate(scenario, n) / 2**20:6.0f} MB")
+                  f"{m['rss'] / 2**20:6.0f} MB {estimate_montecarlo([scenario], n).peak / 2**20:6.0f} MB")
     finally:
         if burner is not None:
             burner.terminate()

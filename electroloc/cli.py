@@ -15,7 +15,7 @@ from pathlib import Path
 
 import click
 
-from .errors import ElectrolocError
+from .errors import ElectrolocError, shown
 from .interrupts import Interrupted, signals_as_exceptions
 from .outputs import FIGURE_FORMATS
 from .progress import ProgressBar
@@ -166,6 +166,16 @@ format_option = click.option(
 )
 
 
+def _sized(plan) -> None:
+    """Refuse work that cannot fit the memory available (one line naming the key); say when it will be long."""
+    from .resources import check, note
+
+    check(plan)
+    line = note(plan)
+    if line is not None:
+        _progress(f"note: {line}")
+
+
 def load_scenarios(paths):
     """Load and validate every scenario before any work starts (so bad input writes nothing)."""
     from .errors import ScenarioError
@@ -278,8 +288,11 @@ def simulate(scenarios, out: Path, force: bool, figure_format: str = "png", tabl
     from .outputs import write_simulations
     from .simulate import simulate as run
 
+    from .resources import estimate_simulate
+
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios)
+    _sized(estimate_simulate(loaded))
     sims = []
     for sc in loaded:
         sims.append(run(sc))
@@ -339,6 +352,9 @@ def observe(scenarios, out: Path, observers, force: bool, runs: int | None = Non
         _observe_monte_carlo(loaded, names, runs, keep_runs, out, force, figure_format, table_format,
                              figures=not no_figures)
         return
+    from .resources import estimate_observe
+
+    _sized(estimate_observe(loaded, names))
     results = []
     for sc in loaded:
         sim = run(sc)
@@ -352,11 +368,12 @@ def observe(scenarios, out: Path, observers, force: bool, runs: int | None = Non
 def _observe_monte_carlo(loaded, names, runs: int, keep_runs: bool, out: Path, force: bool,
                          figure_format: str = "png", table_format: str = "csv", figures: bool = True) -> None:
     """``observe --runs``: the Monte Carlo study of every scenario, then its outputs, atomically."""
-    from .montecarlo import check_memory, monte_carlo, step_costs, total_steps
+    from .montecarlo import monte_carlo, step_costs, total_steps
     from .outputs import write_montecarlo
+    from .resources import estimate_montecarlo
     from .simulate import simulate as run
 
-    check_memory(loaded, runs, names, keep_runs)
+    _sized(estimate_montecarlo(loaded, runs, names, keep_runs))
     studies = []
     for sc in loaded:
         sim = run(sc)
@@ -368,6 +385,9 @@ def _observe_monte_carlo(loaded, names, runs: int, keep_runs: bool, out: Path, f
         finally:
             bar.close()
         _progress(f"Monte Carlo {sc.name}: {runs} runs per observer and initial estimate")
+        for name in dict.fromkeys(r.spec.name for r in studies[-1].runs if r.bound.form == "undefined"):
+            _progress(f"note: {sc.name}/{name}: no posterior Cramer-Rao bound (a channel's noise is 0, or too "
+                      "small for its information to be finite); the pcrb and efficiency columns are empty")
     _progress("writing tables and figures" if figures else "writing tables")
     with _stage(out, force, loaded) as stage:
         write_montecarlo(studies, stage, keep_runs=keep_runs, figure_format=figure_format, table_format=table_format,
@@ -405,8 +425,11 @@ def observability(scenarios, out: Path, order, force: bool, figure_format: str =
 
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios)
+    from .resources import estimate_observability
+
     for sc in loaded:
         settings_for(sc, order)  # a bad --order fails before any work
+    _sized(estimate_observability(loaded, order))
     results = []
     for sc in loaded:
         result = analyse(sc, order)
@@ -464,13 +487,13 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     if observers:
         unknown = [n for n in observers if n not in {o.name for o in cfg.observers}]
         if unknown:
-            raise ElectrolocError(f"--observer: {config} declares no observer '{unknown[0]}'")
+            raise ElectrolocError(f"--observer: {config} declares no observer {shown(unknown[0])}")
     if sensor is None:
         if len(sensors) > 1:
             raise ElectrolocError(f"--sensor: {config}'s observers use {', '.join(sensors)}; say which one the log holds")
         sensor = sensors[0]
     elif sensor not in sensors:
-        raise ElectrolocError(f"--sensor: no observer of {config} uses '{sensor}'")
+        raise ElectrolocError(f"--sensor: no observer of {config} uses {shown(sensor)}")
     model = load_sensor(sensor)
     inputs += [InputFile(f, "inputs") for f in cfg.input_files]  # calibration files it applies
     claim = click.get_current_context().meta.get(_CLAIM)
@@ -480,6 +503,9 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     free = None
     if model.supports("symbolic") and first.free_value == "model":
         free = float(first.bound_sensor().free_values()[model.channels.index(model.detection)])
+    from .resources import estimate_log
+
+    _sized(estimate_log(log))
     recorded = read_log(log, sensor, model.channels, free, model.detection)
     _progress(f"read {log}: {describe(recorded)}")
     result = run(recorded, cfg, observers or None, progress=_progress)
@@ -525,6 +551,9 @@ def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: 
         raise ElectrolocError(f"--sensor: {exc}") from None
     cfg = load_config(config, sensor=sensor)
     quantities = [q.strip() for q in fit.split(",") if q.strip()]
+    from .resources import estimate_log
+
+    _sized(estimate_log(log))
     recorded = read_log(log, sensor, model.channels)
     result = run(recorded, cfg, sensor, quantities)
     for row in result.to_frame().itertuples(index=False):
@@ -565,8 +594,11 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
     from .outputs import write_validation
     from .validate import error_along, error_map
 
+    from .resources import estimate_simulate
+
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios) if scenarios else []
+    _sized(estimate_simulate(loaded))  # the true trajectories the errors are computed along
     pairs = []
     if not loaded:
         if not model or not reference:
@@ -575,11 +607,11 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
         for item in params:
             key, sep, raw = item.partition("=")
             if not sep:
-                raise click.BadParameter(f"'{item}' is not KEY=VALUE", param_hint="--param")
+                raise click.BadParameter(f"{shown(item)} is not KEY=VALUE", param_hint="--param")
             try:
                 values[key.strip()] = int(raw) if raw.strip().isdigit() else float(raw)
             except ValueError:
-                raise click.BadParameter(f"'{item}': the value is not a number", param_hint="--param") from None
+                raise click.BadParameter(f"{shown(item)}: the value is not a number", param_hint="--param") from None
         from .plugins import load_sensor
 
         m = load_sensor(model)

@@ -377,7 +377,11 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
         obs_r = top.sub("observability", {})
         ok = block("observability")
         obs_r.check_keys(ok)
-        observability = ObservabilitySettings(**{k: obs_r.value(ok[k]) for k in ok})
+        values = {k: obs_r.value(ok[k]) for k in ok}
+        if not obs_r.has("window"):
+            # The default window, 1 s, must not make a shorter scenario invalid.
+            values["window"] = min(values["window"], duration)
+        observability = ObservabilitySettings(**values)
         if observability.window < dt:
             raise obs_r.error("window", f"must be >= dt ({dt:g} s), got {observability.window:g}")
         if observability.window > duration:
@@ -582,7 +586,7 @@ def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool) -> 
         # lock onto a wrong state for good; a tiny Q does not.
         if not np.isfinite(eig).all() or eig.min() <= 0:
             raise ScenarioError(file, key, f"must be positive definite (smallest eigenvalue {eig.min():.3g})")
-        if eig.max() / eig.min() > 1e30:
+        if eig.max() > 1e30 * eig.min():
             raise ScenarioError(file, key, "is too badly conditioned (eigenvalue ratio above 1e30)")
     return tuple(tuple(float(v) for v in row) for row in mat)
 

@@ -64,15 +64,19 @@ def _loader():
         first: [(tag, rx) for tag, rx in resolvers if tag not in ("tag:yaml.org,2002:int", "tag:yaml.org,2002:float")]
         for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()
     }
+    # The YAML 1.1 spellings 0x1f, 0o17 and 0b101 resolve here too, so that
+    # construct_number refuses them with a hint instead of reading a string.
     number = re.compile(r"^(?:[-+]?(?:0|[1-9][0-9_]*)|[-+]?(?:\.[0-9]+|[0-9][0-9_]*(?:\.[0-9_]*)?)(?:[eE][-+]?[0-9]+)?"
-                        r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$")
+                        r"|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN)|[-+]?0[xXoObB][0-9a-fA-F_]+)$")
     StrictLoader.add_implicit_resolver("tag:yaml.org,2002:float", number, list("-+0123456789."))
 
     def construct_number(loader, node):
         text = loader.construct_scalar(node)
         if _AMBIGUOUS_INT.match(text):
-            raise _Refused(f"'{text[:20]}' is ambiguous (YAML 1.1 reads a leading 0 as octal): write it without the "
-                           "leading zero", node.start_mark.line + 1)
+            how = ("YAML 1.1 reads a leading 0 as octal): write it without the leading zero"
+                   if text.lstrip("+-")[1:2].isdigit() or text.lstrip("+-")[1:2] == "_" else
+                   "YAML 1.1 and 1.2 read a base prefix differently): write the number in decimal")
+            raise _Refused(f"'{text[:20]}' is ambiguous ({how}", node.start_mark.line + 1)
         if _INT.match(text):
             digits = text.lstrip("+-").replace("_", "")
             if len(digits) > MAX_DIGITS:
@@ -140,8 +144,10 @@ def parse_yaml(text: str, file: str) -> Any:
         raise ScenarioError(file, None, f"the file is larger than {MAX_BYTES // 2**20} MiB; is it the right file?")
     if "\x00" in text:
         raise ScenarioError(file, None, "the file holds a NUL byte; it is not a text file")
-    loader = _loader()(text)
+    loader = None
     try:
+        # The reader checks the characters as it is built: inside the try.
+        loader = _loader()(text)
         node = loader.get_single_node()
         if node is None:
             return None
@@ -152,6 +158,10 @@ def parse_yaml(text: str, file: str) -> Any:
         raise ScenarioError(file, exc.key, f"{where}{exc.reason}") from None
     except RecursionError:
         raise ScenarioError(file, None, f"nested too deeply (more than {MAX_DEPTH} levels)") from None
+    except yaml.reader.ReaderError as exc:
+        # Its message quotes the character; say which, by code point only.
+        raise ScenarioError(file, None, f"holds the control character U+{int(exc.character):04X} at character "
+                                        f"{int(exc.position) + 1}; it is not a YAML text file") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
@@ -160,7 +170,8 @@ def parse_yaml(text: str, file: str) -> Any:
     except (ValueError, OverflowError) as exc:
         raise ScenarioError(file, None, f"cannot read a value: {str(exc)[:200]}") from None
     finally:
-        loader.dispose()
+        if loader is not None:
+            loader.dispose()
 
 
 def load_yaml(path: str | Path, what: str = "file") -> Any:

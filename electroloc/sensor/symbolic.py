@@ -31,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping, Sequence
 
 import numpy as np
 
-from ..errors import ElectrolocError, PluginError
+from ..errors import ElectrolocError, PluginError, shown
 from . import compiled as _cache
 from .base import BoundSensor, SensorModel
 from .parameters import PHYSICAL_KEYS
@@ -370,13 +370,16 @@ class SymbolicSensor(SensorModel):
 
             s = symbols()
             limit = guarded(self, f"the far-field limit of '{channel}'", sp.limit, self.symbolic[channel], s.d, sp.oo)
-            if limit.has(sp.oo, -sp.oo, sp.zoo, sp.nan) or limit.has(sp.Limit) or s.d in limit.free_symbols:
+            # AccumBounds: a limit that oscillates (sin(d)) has a range, not a value.
+            if not isinstance(limit, sp.Expr) or limit.has(sp.oo, -sp.oo, sp.zoo, sp.nan, sp.Limit, sp.AccumBounds) \
+                    or s.d in limit.free_symbols:
                 raise PluginError(f"sensor '{self.name}': the far-field limit (d -> inf) of channel '{channel}' "
                                   f"is not finite; detection needs a finite free value")
             if s.alpha in limit.free_symbols:
                 raise PluginError(f"sensor '{self.name}': the far-field limit (d -> inf) of channel '{channel}' "
                                   "depends on alpha; a free value must not depend on the heading")
-            fn = sp.lambdify(self.parameter_symbols(), limit, modules="math")
+            fn = guarded(self, f"compiling the far-field value of '{channel}'", sp.lambdify,
+                         self.parameter_symbols(), limit, "math")
             compiled.free[channel] = fn
             if compiled.payload is not None:
                 record = _cache.function_record(fn)
@@ -436,7 +439,7 @@ class SymbolicBound(BoundSensor):
                     value = float(value)
                 except (TypeError, ValueError):
                     raise PluginError(f"sensor '{model.name}': the far-field value of '{c}' is not a real number "
-                                      f"({value})") from None
+                                      f"({shown(value)})") from None
                 if not math.isfinite(value):
                     raise PluginError(f"sensor '{model.name}': the far-field value of '{c}' is not finite")
                 out.append(value)

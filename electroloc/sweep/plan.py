@@ -243,22 +243,22 @@ def _plain(value: Any) -> Any:
 def check_resources(plan: SweepPlan, workers: int = 1) -> None:
     """Refuse, before any work, tasks that would not fit in this machine's memory ``workers`` at a time.
 
-    Each task holds one chunk of runs (:func:`electroloc.montecarlo.memory_estimate`
-    of its cell, observer and chunk size); ``workers`` of them run at once.
-    (On Dask the workers' memory is the cluster's to manage: pass
-    ``workers=0`` to skip the check.)
+    Each task holds one chunk of runs (the peak of
+    :func:`electroloc.resources.estimate_montecarlo` for its cell, observer
+    and chunk size); ``workers`` of them run at once. (On Dask the workers'
+    memory is the cluster's to manage: pass ``workers=0`` to skip the check.)
 
     Raises
     ------
     ResourceError
-        The estimate exceeds 90 % of the available memory; the message
-        says which key to change (``chunk``).
+        The estimate exceeds 90 % of the available memory (cgroup and
+        rlimit included); the message says which key to change (``chunk``).
     """
     from ..errors import ResourceError
-    from ..montecarlo import available_memory, memory_estimate
+    from ..resources import USABLE_FRACTION, available_memory, estimate_montecarlo, format_bytes
 
-    free = available_memory()
-    if free is None or workers < 1 or not plan.units:
+    memory = available_memory()
+    if memory is None or workers < 1 or not plan.units:
         return
     chunk = max(chunk_sizes(plan.spec.runs, plan.spec.chunk))
     seen = {}
@@ -266,11 +266,13 @@ def check_resources(plan: SweepPlan, workers: int = 1) -> None:
         sc = u.cell.scenario
         key = (sc.n_steps, u.observer)
         if key not in seen:
-            seen[key] = memory_estimate(sc, max(chunk, 2), [u.observer])
+            seen[key] = estimate_montecarlo([sc], max(chunk, 2), [u.observer]).peak
     need = max(seen.values()) * workers
-    if need > 0.9 * free:
-        most = max(2, int(chunk * 0.9 * free / need))
+    budget = USABLE_FRACTION * memory.bytes
+    if need > budget:
+        most = max(2, int(chunk * budget / need))
         raise ResourceError(
             f"{plan.spec.path}: chunk: {workers} task(s) of {chunk} runs at once would need about "
-            f"{need / 2**30:.1f} GiB, and {free / 2**30:.1f} GiB is available; set chunk to at most about {most}"
-            + (" or use fewer --workers" if workers > 1 else ""), key="chunk", needed=need, available=free)
+            f"{format_bytes(need)}, and {format_bytes(memory.bytes)} is available ({memory.source}); set chunk to "
+            f"at most about {most}" + (" or use fewer --workers" if workers > 1 else ""),
+            key="chunk", needed=float(need), available=float(memory.bytes))
