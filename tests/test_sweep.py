@@ -487,3 +487,20 @@ def test_committed_sweep_results_are_what_the_code_computes(name, cell_values, o
         for key, value in metrics.items():
             stored = getattr(row, key)
             assert (np.isnan(stored) and np.isnan(value)) or float(f"{value:.12g}") == stored, key
+
+
+@pytest.mark.parametrize("name", ["diagonal-noise-threshold", "diagonal-spacing-noise"])
+def test_committed_sweep_folders_can_be_rewritten_as_documented(name):
+    """docs/sweeps.md's `electroloc sweep ... --out docs/sweeps/NAME --force` works from a fresh clone.
+
+    --force replaces only a folder that electroloc wrote: its marker must be
+    committed with the tables (a gitignored marker makes the command refuse).
+    """
+    from electroloc.publish import MARKER, check_out_dir
+
+    folder = ROOT / "docs" / "sweeps" / name
+    assert (folder / MARKER).is_file()
+    assert f"--out docs/sweeps/{name} --workers 2 --force" in (ROOT / "docs" / "sweeps.md").read_text(encoding="utf-8")
+    assert check_out_dir(folder, force=True) == folder
+    ignored = (ROOT / "docs" / "sweeps" / ".gitignore").read_text(encoding="utf-8")
+    assert MARKER not in [line.strip().lstrip("*/") for line in ignored.splitlines()]
