@@ -9,6 +9,7 @@ sensor: the measured inputs and the noisy channels, plus the truth.
 
 from __future__ import annotations
 
+import os
 import zlib
 from dataclasses import dataclass
 from typing import Mapping
@@ -170,12 +171,12 @@ def clean_measurements(scenario: Scenario, trajectory: Trajectory, sensor: str) 
     return spec.response.apply(values), spec.response.apply(free)
 
 
-def simulate(scenario: Scenario) -> Simulation:
+def simulate(scenario: "Scenario | str | os.PathLike[str]") -> Simulation:
     """Integrate eq. (8) under the true inputs and measure every sensor the scenario observes.
 
     Parameters
     ----------
-    scenario : Scenario
+    scenario : Scenario, or the path of a scenario file
 
     Returns
     -------
@@ -185,7 +186,12 @@ def simulate(scenario: Scenario) -> Simulation:
     ------
     DomainError
         The trajectory leaves a truth model's domain.
+    ScenarioError
+        A path that is not a valid scenario, or an observer configuration.
     """
+    from .scenario import as_scenario
+
+    scenario = as_scenario(scenario)
     if scenario.kind != "scenario":
         from .errors import ScenarioError
 

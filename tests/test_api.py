@@ -36,3 +36,19 @@ def test_readme_example_shapes():
     assert model.measure([1.5, 2.0], 1.2, params).shape == (2, 3)
     assert model.jacobian(1.5, 1.2, params).shape == (3, 2)
     assert "two-spheres" in electroloc.sensor_names()
+
+
+def test_simulate_and_analyse_take_a_path_as_the_command_line_does(tmp_path):
+    import pytest
+
+    path = SCENARIOS / "diagonal.yaml"
+    from_path = electroloc.simulate(str(path))
+    from_scenario = electroloc.simulate(electroloc.load_scenario(path))
+    np.testing.assert_array_equal(from_path.trajectory.d, from_scenario.trajectory.d)
+    assert from_path.scenario.path == str(path)
+    with pytest.raises(TypeError, match="expected a Scenario .* or the path of a scenario file, got dict"):
+        electroloc.simulate({"duration": 1})
+    with pytest.raises(electroloc.ScenarioError, match="not found"):
+        electroloc.simulate(tmp_path / "missing.yaml")
+    with pytest.raises(TypeError, match="got int"):
+        electroloc.analyse(3)

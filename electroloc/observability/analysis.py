@@ -5,6 +5,7 @@ See :mod:`electroloc.observability` for the method.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING, Any
 
@@ -288,12 +289,12 @@ def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", tr
     return ObserverObservability(observer.name, model.name, lie, ranks, rank_exact, fisher, symmetries, tuple(pairs))
 
 
-def analyse(scenario: "Scenario", order: int | None = None, trajectory: Trajectory | None = None) -> ObservabilityResult:
+def analyse(scenario: "Scenario | str | os.PathLike[str]", order: int | None = None, trajectory: Trajectory | None = None) -> ObservabilityResult:
     """The observability analysis of every observer of a scenario.
 
     Parameters
     ----------
-    scenario : Scenario
+    scenario : Scenario, or the path of a scenario file
     order : int, optional
         Overrides ``observability.order`` (>= 1).
     trajectory : Trajectory, optional
@@ -312,6 +313,9 @@ def analyse(scenario: "Scenario", order: int | None = None, trajectory: Trajecto
     DomainError
         The trajectory leaves a sensor's validity domain.
     """
+    from ..scenario import as_scenario
+
+    scenario = as_scenario(scenario)
     settings = settings_for(scenario, order)
     if not scenario.observers:
         raise ScenarioError(scenario.path, "observers", "the observability analysis needs at least one observer")

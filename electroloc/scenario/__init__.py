@@ -16,8 +16,8 @@ path, in one line.
 """
 
 from .build import (
-    DEFAULT_NOISE, DEFAULT_P0, DEFAULT_Q, DEFAULT_THRESHOLD, MAX_SAMPLES, from_mapping, load_config, load_scenario,
-    override, resolve_input_file, set_path, split_path,
+    DEFAULT_NOISE, DEFAULT_P0, DEFAULT_Q, DEFAULT_THRESHOLD, MAX_SAMPLES, as_scenario, from_mapping, load_config,
+    load_scenario, override, resolve_input_file, set_path, split_path,
 )
 from .model import (
     Convergence, Detection, Inputs, ObservabilitySettings, ObserverSpec, Odometry, Scenario, Signal, TruthSpec,
@@ -32,6 +32,6 @@ PARAMETER_DEFAULTS = {k.name: k.default for k in BLOCKS["top"] if k.name in
 __all__ = [
     "BLOCKS", "DEFAULT_NOISE", "DEFAULT_P0", "DEFAULT_Q", "DEFAULT_THRESHOLD", "MAX_SAMPLES", "PARAMETER_DEFAULTS",
     "Convergence", "Detection", "Inputs", "Key", "ObservabilitySettings", "ObserverSpec", "Odometry", "Scenario",
-    "Signal", "TruthSpec", "from_mapping", "json_schema", "load_config", "load_scenario", "load_yaml",
+    "Signal", "TruthSpec", "as_scenario", "from_mapping", "json_schema", "load_config", "load_scenario", "load_yaml",
     "markdown_table", "override", "parse_yaml", "resolve_input_file", "set_path", "split_path",
 ]

@@ -57,6 +57,27 @@ def load_scenario(path: str | Path) -> Scenario:
     return from_mapping(data, str(path), Path(path).parent, kind="scenario")
 
 
+def as_scenario(value: "Scenario | str | os.PathLike[str]", what: str = "scenario") -> Scenario:
+    """``value`` if it is a :class:`Scenario`, else the scenario file it names, loaded and validated.
+
+    The public functions that take a scenario (``simulate``, ``analyse``)
+    accept a path too, as the command line does.
+
+    Raises
+    ------
+    TypeError
+        ``value`` is neither a Scenario nor a path.
+    ScenarioError
+        The file is not a valid scenario.
+    """
+    if isinstance(value, Scenario):
+        return value
+    if isinstance(value, (str, os.PathLike)):
+        return load_scenario(value)
+    raise TypeError(f"{what}: expected a Scenario (electroloc.load_scenario) or the path of a scenario file, "
+                    f"got {type(value).__name__}")
+
+
 def load_config(path: str | Path, *, sensor: str | None = None) -> Scenario:
     """Read and validate an observer configuration (for ``electroloc estimate`` and ``calibrate``).
 
