@@ -115,6 +115,20 @@ def test_calibration_file_keys_are_documented(tmp_path):
     assert keys_between((DOCS / "calibration.md").read_text(encoding="utf-8"), "calibration keys") == written
 
 
+def test_calibration_example_shows_the_committed_file():
+    """docs/calibration.md's condensed example has the numbers of examples/aquarium/calibration.yaml (which
+    tests/test_aquarium.py checks against a fresh calibration), digit for digit; only the digest is cut."""
+    import yaml
+
+    text = (DOCS / "calibration.md").read_text(encoding="utf-8")
+    block = re.search(r"```text\n(# electroloc calibration.*?)```", text, re.S).group(1)
+    shown = yaml.safe_load(block)
+    committed = yaml.safe_load((ROOT / "examples" / "aquarium" / "calibration.yaml").read_text(encoding="utf-8"))
+    digest = shown["log"].pop("sha256")
+    assert digest.endswith("...") and committed["log"].pop("sha256").startswith(digest[:-3])
+    assert shown == committed
+
+
 # ---------------------------------------------------------------------- links
 def slug(heading: str) -> str:
     """GitHub's anchor of a Markdown heading: lower case, punctuation dropped, spaces to hyphens."""
