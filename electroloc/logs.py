@@ -263,11 +263,9 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
         raise ScenarioError(file, None, "needs at least two rows of samples")
 
     def column(c: str, allow_nan: bool) -> np.ndarray:
-        import pandas as pd
-
         raw = table.iloc[:, columns.index(c)].astype(str).str.strip()
         empty = ((raw == "") | (raw.str.lower() == "nan")).to_numpy()
-        values = pd.to_numeric(raw.where(~empty, "nan"), errors="coerce").to_numpy(dtype=np.float64)
+        values = parse_floats(raw.where(~empty, "nan").to_numpy(dtype=object))
         if empty.any() and not allow_nan:
             i = int(np.flatnonzero(empty)[0])
             raise ScenarioError(file, f"{line_of(i)}, column {c}",
@@ -311,6 +309,32 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
     if free_value is not None and detection is not None:
         check_scale(log, detection, free_value)
     return log
+
+
+def parse_floats(cells: np.ndarray) -> np.ndarray:
+    """Numbers from text cells, correctly rounded (so a float written with every digit reads back exactly);
+    NaN where a cell is not a number.
+
+    ``pandas.to_numeric`` is not used: before pandas 2.1 its parser drops digits
+    past the 16th (a Parquet log read back 1e-14 off). Python's ``float`` is
+    exact; it also takes ``1_000``, which a log must not contain, so such a
+    cell counts as not a number.
+    """
+    try:
+        if not any("_" in c for c in cells):
+            return cells.astype(np.float64)
+    except (ValueError, TypeError):
+        pass
+
+    def one(c: str) -> float:
+        if "_" in c:
+            return math.nan
+        try:
+            return float(c)
+        except ValueError:
+            return math.nan
+
+    return np.array([one(c) for c in cells], dtype=np.float64)
 
 
 def _read_parquet(p: Path, file: str):

@@ -157,3 +157,15 @@ def test_a_parquet_log_takes_nulls_as_missing_and_names_rows(tmp_path):
                              "I": [FREE, FREE, FREE]}), path)
     with pytest.raises(ScenarioError, match=r"nulls.parquet: row 2, column V: is empty or NaN"):
         read_log(path, "two-spheres", ("I",))
+
+
+def test_numbers_are_read_correctly_rounded():
+    """Every digit counts: pandas.to_numeric before 2.1 dropped digits past the 16th (1e-14 relative)."""
+    from electroloc.logs import parse_floats
+
+    cells = np.array(["0.003298344029123795", "1e-3", " nan", "inf", "x", "1_000", "-0.0"], dtype=object)
+    got = parse_floats(cells)
+    assert got[0] == 0.003298344029123795 and got[1] == 1e-3
+    assert np.isnan(got[2]) and np.isinf(got[3]) and np.isnan(got[4]) and np.isnan(got[5]) and got[6] == 0.0
+    many = np.array([repr(float(v)) for v in np.random.default_rng(1).lognormal(-6, 3, 10_000)], dtype=object)
+    np.testing.assert_array_equal(parse_floats(many), [float(c) for c in many])

@@ -305,6 +305,10 @@ def test_observability_draws_proved_symmetries_apart_from_search_pairs(analyses)
     assert [ln.get_ydata()[0] for ln in tolerance] == [result.scenario.convergence.tol_d]
 
 
+#: What ``axvspan`` draws: a Rectangle from matplotlib 3.9, a Polygon before.
+SPAN = (matplotlib.patches.Rectangle, matplotlib.patches.Polygon)
+
+
 def test_observability_shows_zero_and_infinite_values_on_log_axes(analyses):
     result = analyses["perpendicular"]  # O_fk,1: rank 1, sigma_min = 0, singular FIM
     ofk1 = result.observers[0]
@@ -323,7 +327,7 @@ def test_observability_shows_zero_and_infinite_values_on_log_axes(analyses):
     assert "Ofk1: CRB = ∞ (singular), drawn at the top" in _text_of(ax_cd)
     assert ax_cd.get_title(loc="right").startswith("median over the run: Ofk1 ∞, Ofk2 ")
     # The last window runs past the end: no bound there, and the panel says so.
-    assert np.isnan(ofk1.fisher.crb_d[-1]) and any(isinstance(p, matplotlib.patches.Rectangle) for p in ax_cd.patches)
+    assert np.isnan(ofk1.fisher.crb_d[-1]) and any(isinstance(p, SPAN) for p in ax_cd.patches)
 
 
 def test_full_rank_far_from_the_wall_shows_its_useless_bound(far_wall):
@@ -374,16 +378,24 @@ def test_fig12_draws_each_pair_as_two_robots_beside_the_wall(analyses):
     assert x1[0] - x1[-1] > 0.4  # and they approach it
 
 
+def _supxlabel(fig) -> str:
+    """The figure's common x label (``Figure.get_supxlabel`` is matplotlib >= 3.8; the floor is 3.7)."""
+    if hasattr(fig, "get_supxlabel"):
+        return fig.get_supxlabel()
+    label = getattr(fig, "_supxlabel", None)
+    return "" if label is None else label.get_text()
+
+
 def test_fig12_names_observers_without_pairs_and_handles_none(analyses):
     result = analyses["perpendicular"]
     fig = plotting.indistinguishable_figure(result)
-    assert "no pair for Ofk2" in " ".join(fig.get_supxlabel().split())
+    assert "no pair for Ofk2" in " ".join(_supxlabel(fig).split())
     assert fig.axes[0].get_title().startswith("(a) Ofk1: proved symmetry α → −α")
     empty = replace(result, observers=tuple(replace(ob, pairs=()) for ob in result.observers))
     fig = plotting.indistinguishable_figure(empty)
     (ax,) = fig.axes
     assert not ax.axison and _text_of(ax) == ["no indistinguishable pair found"]
-    assert "no pair for Ofk1, Ofk2" in " ".join(fig.get_supxlabel().split())
+    assert "no pair for Ofk1, Ofk2" in " ".join(_supxlabel(fig).split())
 
 
 # --------------------------------------------------------------- Monte Carlo

@@ -23,6 +23,8 @@ from click.testing import CliRunner
 from electroloc.cli import main
 
 ROOT = Path(__file__).resolve().parent.parent
+#: (rtol, atol) of the columns in noise standard deviations (see test_validate_error_map_golden).
+SIGMAS = {"sigmas": (1e-6, 1e-6), "wall_sigmas": (1e-6, 1e-6)}
 
 
 @pytest.fixture(scope="module")
@@ -50,7 +52,9 @@ def test_validate_error_map_golden(validated, golden):
     emap = pd.read_csv(validated / "error_map-four-hemispheres-vs-four-hemispheres-exact.csv")
     # Every fourth angle: 17 gaps x 10 angles x 3 channels.
     emap = emap[emap.alpha_deg.isin(np.arange(0, 181, 20))].reset_index(drop=True)
-    golden.check(emap, "validate/error-map-four-hemispheres", default=(1e-6, 1e-15))
+    # Errors in noise sigmas get an absolute tolerance of 1e-6 sigma: where symmetry makes an error zero
+    # (dI_front at alpha = 0), what is computed is rounding, 1e-11 sigma, whose digits vary between numpy releases.
+    golden.check(emap, "validate/error-map-four-hemispheres", default=(1e-6, 1e-15), tolerances=SIGMAS)
 
 
 def test_validate_along_golden(validated, golden):

@@ -565,7 +565,10 @@ def _inputs_from_csv(file: str, key: str, base: Path, name: Any, duration: float
         raise ScenarioError(file, key, f"'{shown_name}' must have columns t, V, psi_dot; got {got}")
     text = table.apply(lambda col: col.str.strip())
     empty = ((text == "") | (text.apply(lambda col: col.str.lower()) == "nan")).to_numpy()
-    arr = text.apply(lambda col: pd.to_numeric(col.where(col != "", "nan"), errors="coerce")).to_numpy(dtype=np.float64)
+    from ..logs import parse_floats
+
+    arr = np.column_stack([parse_floats(text[c].where(text[c] != "", "nan").to_numpy(dtype=object))
+                           for c in table.columns])
     if (np.isnan(arr) & ~empty).any():
         raise ScenarioError(file, key, f"'{shown_name}' holds non-numeric values")
     if len(arr) < 2 or not np.isfinite(arr).all():
