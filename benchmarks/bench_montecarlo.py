@@ -28,7 +28,6 @@ Run from the repository::
 from __future__ import annotations
 
 import argparse
-import resource
 import shutil
 import statistics
 import subprocess

@@ -68,10 +68,10 @@ def main() -> int:
     parser.add_argument("--runs", type=int, default=5, help="timed simulate() runs after the first (default 5)")
     opts = parser.parse_args()
 
+    from electroloc import plotting
     from electroloc.outputs import write_csv
     from electroloc.scenario import load_scenario
     from electroloc.simulate import measurements_table, simulate, trajectory_table
-    from electroloc import plotting
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "bench.yaml"

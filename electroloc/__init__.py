@@ -50,17 +50,16 @@ from .errors import (
 )
 
 if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
+    from .calibration import calibrate
+    from .estimate import estimate
+    from .logs import Log, read_log
+    from .montecarlo import monte_carlo
+    from .observability import analyse
+    from .observe import observe
     from .plugins import load_sensor, sensor_names
-    from .scenario import load_scenario
+    from .scenario import load_config, load_scenario, override
     from .sensor import PARAMETERS, PHYSICAL, NumericSensor, ParameterSpec, SensorModel, SymbolicSensor
     from .simulate import simulate
-    from .observe import observe
-    from .estimate import estimate
-    from .calibration import calibrate
-    from .observability import analyse
-    from .montecarlo import monte_carlo
-    from .scenario import load_config, override
-    from .logs import Log, read_log
     from .validate import error_map
 
 #: Public name -> the module that defines it, imported when the name is first read.

@@ -286,9 +286,8 @@ def simulate(scenarios, out: Path, force: bool, figure_format: str = "png", tabl
     rerun` replays it).
     """
     from .outputs import write_simulations
-    from .simulate import simulate as run
-
     from .resources import estimate_simulate
+    from .simulate import simulate as run
 
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios)
@@ -336,7 +335,8 @@ def observe(scenarios, out: Path, observers, force: bool, runs: int | None = Non
     parquet). Figures are written in --figure-format, or not at all with
     --no-figures. OUT/run.json records how (`electroloc rerun` replays it).
     """
-    from .observe import check_observer_names, observe as run_observers
+    from .observe import check_observer_names
+    from .observe import observe as run_observers
     from .outputs import write_observations
     from .simulate import simulate as run
 
@@ -592,9 +592,8 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
     and .png.
     """
     from .outputs import write_validation
-    from .validate import error_along, error_map
-
     from .resources import estimate_simulate
+    from .validate import error_along, error_map
 
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios) if scenarios else []

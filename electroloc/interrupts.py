@@ -18,8 +18,8 @@ from __future__ import annotations
 import contextlib
 import signal
 import threading
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Iterator
 
 #: The signals handled: interrupt (Ctrl-C), terminate (kill, systemd, CI
 #: time-outs) and hang-up (a closed terminal or ssh session).

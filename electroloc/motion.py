@@ -71,14 +71,14 @@ class StepInputs:
     w1: np.ndarray
 
     @classmethod
-    def sample(cls, inputs, t0: np.ndarray, dt: float) -> "StepInputs":
+    def sample(cls, inputs, t0: np.ndarray, dt: float) -> StepInputs:
         """Sample ``inputs(t) -> (V, psi_dot)`` at ``t0``, ``t0 + dt/2`` and ``t0 + dt``."""
         V0, w0 = inputs(t0)
         Vh, wh = inputs(t0 + dt / 2)
         V1, w1 = inputs(t0 + dt)
         return cls(V0, Vh, V1, w0, wh, w1)
 
-    def at(self, index) -> "StepInputs":
+    def at(self, index) -> StepInputs:
         """The inputs of step(s) ``index``."""
         return StepInputs(*(np.asarray(getattr(self, f))[index] for f in ("V0", "Vh", "V1", "w0", "wh", "w1")))
 

@@ -8,8 +8,8 @@ and the noisy channels), exactly as on a recorded log.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -18,7 +18,6 @@ from .errors import ElectrolocError, shown
 from .estimate import Estimation, ObserverRun, build_filter, detection_start, estimate
 from .estimate import estimates_table as _estimates_table
 from .logs import Log
-from .motion import wrap_angle
 from .scenario import Scenario
 from .simulate import Simulation
 
@@ -121,7 +120,7 @@ def _log_of(obj, name: str) -> Log:
     return obj.log if isinstance(obj, Estimation) else obj.log_of(name)
 
 
-def estimates_table_of(observations: Sequence) -> "object":
+def estimates_table_of(observations: Sequence) -> object:
     """``estimates.csv`` of observations or estimations, rows by observer, initial estimate, time."""
     ests = []
     for obs in observations:
@@ -210,7 +209,7 @@ def table2_markdown(table, observations: Sequence[Observation]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def estimates_table(observation) -> "object":
+def estimates_table(observation) -> object:
     """``estimates.csv`` of one observation (or estimation) as a DataFrame."""
     return estimates_table_of([observation])
 

@@ -51,7 +51,7 @@ def check_table_format(table_format: str) -> str:
 def _pyarrow():
     try:
         import pyarrow
-        import pyarrow.parquet  # noqa: F401
+        import pyarrow.parquet
     except ImportError as exc:
         detail = "" if isinstance(exc, ModuleNotFoundError) and exc.name == "pyarrow" else f" ({exc})"
         raise OutputError(f"format parquet needs pyarrow, which is not installed{detail}: {PARQUET_HINT}") from None

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import re
 import warnings
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Iterable
+from typing import TYPE_CHECKING, Any
 
 from .errors import PluginError
 
@@ -63,7 +64,7 @@ class PluginInfo:
 _CACHE: dict[str, dict[str, PluginInfo]] = {}
 
 #: Replaceable in tests: returns the entry points of a group.
-def _installed_entry_points(group: str) -> Iterable["metadata.EntryPoint"]:
+def _installed_entry_points(group: str) -> Iterable[metadata.EntryPoint]:
     # importlib.metadata costs ~40 ms to import: only when plugins are needed,
     # not for `electroloc --help`.
     from importlib import metadata
@@ -71,7 +72,7 @@ def _installed_entry_points(group: str) -> Iterable["metadata.EntryPoint"]:
     return metadata.entry_points(group=group)
 
 
-_entry_points: Callable[[str], Iterable["metadata.EntryPoint"]] = _installed_entry_points
+_entry_points: Callable[[str], Iterable[metadata.EntryPoint]] = _installed_entry_points
 
 
 def _validate(group: str, name: str, obj: Any) -> None:
@@ -111,7 +112,7 @@ def _validate(group: str, name: str, obj: Any) -> None:
         raise TypeError(f"{obj!r} is not a class")
 
 
-def _load_guarded(ep: "metadata.EntryPoint") -> Any:
+def _load_guarded(ep: metadata.EntryPoint) -> Any:
     """``ep.load()``; any failure, ``SystemExit`` included, becomes an ordinary exception."""
     try:
         return ep.load()

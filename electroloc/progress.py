@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import sys
 import time
-from typing import Callable, Sequence, TextIO
+from collections.abc import Callable, Sequence
+from typing import TextIO
 
 
 def format_duration(seconds: float) -> str:

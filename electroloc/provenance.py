@@ -27,10 +27,11 @@ import json
 import os
 import platform
 import sys
+from collections.abc import Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Mapping, Sequence
+from typing import Any
 
 from .errors import OutputError
 
@@ -224,7 +225,7 @@ def plugin_distributions() -> dict[str, list[dict[str, str | None]]]:
 
 def utc_now() -> str:
     """The current UTC time, ISO 8601 to the second, e.g. ``2026-12-13T09:41:07Z``."""
-    return _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ")
+    return _dt.datetime.now(_dt.UTC).strftime("%Y-%m-%dT%H:%M:%SZ")
 
 
 def _plain(value: Any) -> Any:

@@ -36,9 +36,9 @@ The rule and every coefficient are in ``docs/limits.md``.
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable, Iterable, Sequence
 
 from .errors import ResourceError
 
@@ -171,7 +171,7 @@ class Plan:
     command: str
     needs: tuple[Need, ...] = field(default_factory=tuple)
     runs: int = 0
-    resize: Callable[[int], "Plan"] | None = field(default=None, repr=False, compare=False)
+    resize: Callable[[int], Plan] | None = field(default=None, repr=False, compare=False)
 
     @property
     def peak(self) -> int:

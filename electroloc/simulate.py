@@ -10,8 +10,8 @@ sensor: the measured inputs and the noisy channels, plus the truth.
 from __future__ import annotations
 
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
 
 import numpy as np
 

@@ -48,7 +48,7 @@ INPUTS: tuple[str, ...] = ("V", "psi_dot")
 DIVISIONS = 12
 
 
-def locomotion_field(s) -> "sympy.Matrix":
+def locomotion_field(s) -> sympy.Matrix:
     """Eq. (10): ``f(X, U) = [-V cos(alpha), psi_dot]`` as a sympy column (m/s, rad/s).
 
     Parameters
@@ -61,7 +61,7 @@ def locomotion_field(s) -> "sympy.Matrix":
     return sp.Matrix([-s.V * sp.cos(s.alpha), s.psi_dot])
 
 
-def input_symbols(s) -> dict[str, "sympy.Symbol"]:
+def input_symbols(s) -> dict[str, sympy.Symbol]:
     """The input symbols of eq. (10) by name (``V`` in m/s, ``psi_dot`` in rad/s)."""
     return {"V": s.V, "psi_dot": s.psi_dot}
 
@@ -91,7 +91,7 @@ class StateMap:
             return f"alpha -> {shift} - alpha" if shift else "alpha -> -alpha"
         return f"alpha -> alpha + {shift}"
 
-    def symbolic(self, alpha: "sympy.Symbol") -> "sympy.Expr":
+    def symbolic(self, alpha: sympy.Symbol) -> sympy.Expr:
         """The image of ``alpha`` as a sympy expression."""
         import sympy as sp
 
@@ -143,7 +143,7 @@ class Symmetry:
         return " and ".join(f"{u} == 0" for u in self.required_zero)
 
 
-def _screen_points(model: "SensorModel", n: int = 4) -> list[tuple[float, ...]]:
+def _screen_points(model: SensorModel, n: int = 4) -> list[tuple[float, ...]]:
     """Generic numeric points ``(d, alpha, *params)`` inside the model's domain.
 
     Used only to reject non-invariant maps fast; invariance is proved
@@ -167,10 +167,10 @@ def _screen_points(model: "SensorModel", n: int = 4) -> list[tuple[float, ...]]:
     return points
 
 
-_CACHE: "weakref.WeakKeyDictionary[Any, tuple[Symmetry, ...]]" = weakref.WeakKeyDictionary()
+_CACHE: weakref.WeakKeyDictionary[Any, tuple[Symmetry, ...]] = weakref.WeakKeyDictionary()
 
 
-def find_symmetries(model: "SensorModel", divisions: int = DIVISIONS) -> tuple[Symmetry, ...]:
+def find_symmetries(model: SensorModel, divisions: int = DIVISIONS) -> tuple[Symmetry, ...]:
     """The candidate maps under which ``model`` is invariant, with their input conditions.
 
     Parameters

@@ -17,7 +17,7 @@ def test_public_names_are_exported():
 def test_simulate_can_be_called_repeatedly():
     # The function shares its name with its module: a lazy import would turn
     # electroloc.simulate into the module after the first call.
-    import electroloc.simulate  # noqa: F401  (the module, as other code imports it)
+    import electroloc.simulate
 
     scenario = electroloc.load_scenario(SCENARIOS / "perpendicular.yaml")
     first = electroloc.simulate(scenario)

@@ -10,7 +10,6 @@ never together.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -19,12 +18,12 @@ import yaml
 from click.testing import CliRunner
 
 import electroloc
+from _tiny import PHYS, TINY_YAML, eq6, use_exact_cache
 from electroloc import ElectrolocError, ScenarioError
 from electroloc.calibration import apply_calibration, calibrate, read_calibration, write_calibration
 from electroloc.cli import main
 from electroloc.logs import write_log
 from electroloc.scenario import load_config, override
-from _tiny import PHYS, TINY_YAML, eq6, use_exact_cache
 
 GAIN, OFFSET = 1.02, 2e-7
 LOG = f"""

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import matplotlib
 
@@ -22,7 +21,7 @@ from electroloc.logs import Log, read_log, write_log
 from electroloc.metrics import detection_index
 from electroloc.motion import StepInputs, rk4_increment
 from electroloc.observe import observe, table2
-from electroloc.observers.base import FilterState, input_noise_covariance, run_filter
+from electroloc.observers.base import FilterState, input_noise_covariance
 from electroloc.scenario import load_config, override
 
 SCENARIO = """
@@ -241,7 +240,7 @@ def test_a_threshold_near_the_noise_is_reported_with_its_false_alarm_rate(run):
     near = override(cfg, {"detection": {"mode": "sigma", "threshold": 2.5}})
     (message,) = detection_warnings(near, spec, sensor, n)
     p = math.erfc(2.5 / math.sqrt(2))
-    assert f"2.5 noise standard deviations" in message and f"probability {p:.2g} per sample" in message
+    assert "2.5 noise standard deviations" in message and f"probability {p:.2g} per sample" in message
     assert f"probability {1 - (1 - p) ** n:.2g}" in message
     assert "Raise detection.threshold or detection.persistence" in message
     assert detection_warnings(override(cfg, {"detection": {"mode": "sigma", "threshold": 6.0}}), spec, sensor, n) == []

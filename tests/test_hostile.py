@@ -27,11 +27,10 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
+from conftest import SCENARIOS
 from electroloc import plugins
 from electroloc.cli import main
 from electroloc.plugins import SENSOR_GROUP
-
-from conftest import SCENARIOS
 
 
 def shipped(name: str = "perpendicular") -> dict:
@@ -116,8 +115,8 @@ def test_monte_carlo_memory_counts_keep_runs_and_every_scenario(tmp_path):
     alone = max(estimate_montecarlo([sc], 2000, None, True).peak for sc in scs)
     together = estimate_montecarlo(scs, 2000, None, True).peak
     assert together > alone * 1.1
-    from electroloc.resources import Memory, check
     from electroloc.errors import ResourceError
+    from electroloc.resources import Memory, check
 
     cap = int((alone + together) / 2 / 0.9)
     for sc in scs:  # each alone passes the check...

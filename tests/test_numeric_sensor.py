@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 
 import electroloc
+from _tiny import PHYS, TINY, TINY_YAML, eq6, use_exact_cache
 from electroloc import CacheError, DomainError, NumericSensor, ParameterError, ParameterSpec
 from electroloc.sensor.cache import CacheWarning
-from _tiny import PHYS, TINY, TINY_YAML, eq6, use_exact_cache
 
 
 class Toy(NumericSensor):

@@ -18,16 +18,16 @@ import pytest
 import sympy as sp
 from click.testing import CliRunner
 
+from conftest import PAPER_SCENARIOS, SCENARIOS
 from electroloc import PluginError, ScenarioError, SymbolicSensor, plugins
 from electroloc.cli import main
 from electroloc.motion import StepInputs, integrate
+from electroloc.motion import wrap_angle as wrap
 from electroloc.observability import (
     GAP_LIMIT,
     PRACTICAL_ALPHA,
     PRACTICAL_D_FRACTION,
     FisherResult,
-    gap_of,
-    practical_observability,
     WindowPaths,
     _grid_starts,
     _lowest_valid_distance,
@@ -35,9 +35,11 @@ from electroloc.observability import (
     exact_rank,
     fisher_along,
     fisher_information,
+    gap_of,
     input_derivatives,
     lie_matrix,
     output_gap,
+    practical_observability,
     rank_along,
     scaled_rank,
     search_window,
@@ -47,10 +49,7 @@ from electroloc.observability import (
 from electroloc.scenario import load_scenario
 from electroloc.sensor import symbols
 from electroloc.simulate import simulate
-from electroloc.motion import wrap_angle as wrap
 from electroloc.symmetry import find_symmetries, zero_runs
-
-from conftest import PAPER_SCENARIOS, SCENARIOS
 
 PARAMS = {"conductivity": 0.01, "tension": 1.0, "radius": 0.05, "spacing": 1.0}
 

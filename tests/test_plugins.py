@@ -25,7 +25,7 @@ import pytest
 from click.testing import CliRunner
 
 import electroloc
-from electroloc import PluginError, SensorModel, SymbolicSensor, plugins
+from electroloc import PluginError, SymbolicSensor, plugins
 from electroloc.cli import main
 from electroloc.plugins import SENSOR_GROUP, PluginWarning
 

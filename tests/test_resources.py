@@ -17,17 +17,15 @@ import subprocess
 import sys
 from pathlib import Path
 
-import numpy as np
 import pytest
 import yaml
 from click.testing import CliRunner
 
+from conftest import ROOT, SCENARIOS
 from electroloc import resources
 from electroloc.cli import main
 from electroloc.errors import ResourceError
 from electroloc.resources import Memory, Need, Plan, available_memory, check
-
-from conftest import ROOT, SCENARIOS
 
 GiB = 2**30
 

@@ -12,8 +12,9 @@ from __future__ import annotations
 
 import copy
 import math
+from collections.abc import Callable
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -21,10 +22,9 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
+from conftest import SCENARIOS
 from electroloc import sensor_names
 from electroloc.cli import main
-
-from conftest import SCENARIOS
 
 
 def shipped(name: str = "perpendicular") -> dict:

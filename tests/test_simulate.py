@@ -8,7 +8,6 @@ point to a line.
 
 from __future__ import annotations
 
-import copy
 import math
 import re
 from pathlib import Path
@@ -19,12 +18,11 @@ import pytest
 import yaml
 from click.testing import CliRunner
 
+from conftest import PAPER_SCENARIOS, SCENARIOS
 from electroloc.cli import main
 from electroloc.motion import closed_form_constant, integrate
 from electroloc.scenario import Inputs, Signal, load_scenario
 from electroloc.simulate import measurements_table, simulate, trajectory_table
-
-from conftest import PAPER_SCENARIOS, SCENARIOS
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 

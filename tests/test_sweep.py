@@ -22,7 +22,14 @@ from electroloc.errors import ElectrolocError, ScenarioError
 from electroloc.scenario import load_scenario
 from electroloc.simulate import simulate
 from electroloc.sweep import (
-    CellStore, InProcess, LocalProcesses, SweepResult, collect, load_sweep, map_values, parse_sweep, plan_sweep,
+    CellStore,
+    InProcess,
+    LocalProcesses,
+    SweepResult,
+    load_sweep,
+    map_values,
+    parse_sweep,
+    plan_sweep,
     run_sweep,
 )
 from electroloc.sweep import run as sweep_run
@@ -330,8 +337,7 @@ def test_dask_gives_the_same_bytes(tmp_path, base, dask_cluster):
 
 
 def test_dask_lost_worker_and_unreachable_scheduler(tmp_path, base, dask_cluster, monkeypatch):
-    from electroloc.sweep import DaskEngine
-    from electroloc.sweep import engines
+    from electroloc.sweep import DaskEngine, engines
 
     sweep_file = _sweep(tmp_path, runs=3, axes=ONE_AXIS)
     monkeypatch.setenv("ELECTROLOC_TEST_SWEEP_KILL", "1:always")
@@ -377,7 +383,7 @@ def test_outputs_tidy_netcdf_and_maps(tmp_path, base):
     assert ds["share_true"].attrs["units"] == "1" and ds["noise"].attrs["units"] == "A"
     assert ds["detection.threshold"].attrs["units"] == "1"
     for row in frame.itertuples():
-        got = ds["share_true"].sel({"noise": row.noise, "detection.threshold": getattr(row, "_3"),
+        got = ds["share_true"].sel({"noise": row.noise, "detection.threshold": row._3,
                                     "observer": row.observer, "start": row.start}).item()
         assert got == row.share_true
     maps = sorted(p.name for p in (out / "maps").iterdir())

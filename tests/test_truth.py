@@ -12,13 +12,13 @@ import pytest
 from click.testing import CliRunner
 
 import electroloc
+from _tiny import PHYS, TINY, TINY_YAML, eq6, use_exact_cache
 from electroloc import ScenarioError
 from electroloc.cli import main
 from electroloc.estimate import estimate
 from electroloc.logs import Log
 from electroloc.observe import observe
 from electroloc.scenario import load_config
-from _tiny import PHYS, TINY, TINY_YAML, eq6, use_exact_cache
 
 BASE = """
 name: {name}

@@ -14,11 +14,11 @@ import pytest
 from click.testing import CliRunner
 
 import electroloc
+from _tiny import PHYS, TINY, TINY_YAML, eq6, use_exact_cache
 from electroloc import ParameterError
 from electroloc.cli import main
 from electroloc.plotting.physics import error_map_figure
 from electroloc.validate import MAP_COLUMNS, error_along, error_map
-from _tiny import PHYS, TINY, TINY_YAML, eq6, use_exact_cache
 
 FULL = {**PHYS, "wall_reflection": 1.0}
 

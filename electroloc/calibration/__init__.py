@@ -8,8 +8,8 @@ weighted least squares, with standard errors. :func:`write_calibration` and
 ``estimate`` and ``observe`` apply to an observer (``calibration:``).
 """
 
-from .fit import CALIBRATION_PARAMETERS, Calibration, calibrate
 from .files import FORMAT_VERSION, apply_calibration, read_calibration, write_calibration
+from .fit import CALIBRATION_PARAMETERS, Calibration, calibrate
 
 __all__ = [
     "CALIBRATION_PARAMETERS", "FORMAT_VERSION", "Calibration", "apply_calibration", "calibrate",

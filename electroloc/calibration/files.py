@@ -24,8 +24,9 @@ another parameter set).
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 from ..errors import ParameterError, ScenarioError
 from .fit import CALIBRATION_PARAMETERS, PHYSICAL_FIT, Calibration

@@ -91,9 +91,9 @@ from .analysis import (
 )
 from .fisher import BLOCK_WINDOWS, FisherResult, block_fim, fisher_along, fisher_information, windowed_fim
 from .lie import (
-    LieMatrix,
     CHUNK,
     ISOTROPIC_RTOL,
+    LieMatrix,
     RankResult,
     check_alpha_dependence,
     derivative_symbol,

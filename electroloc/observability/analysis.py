@@ -77,11 +77,11 @@ class ObservabilityResult:
     trajectory: Trajectory
     observers: tuple[ObserverObservability, ...]
 
-    def to_frame(self) -> "pd.DataFrame":
+    def to_frame(self) -> pd.DataFrame:
         """``observability.csv``: rank, singular values and Fisher information per sample and observer."""
         return self.table()
 
-    def table(self) -> "pd.DataFrame":
+    def table(self) -> pd.DataFrame:
         """``observability.csv``: one row per observer and sample."""
         import pandas as pd
 
@@ -114,14 +114,14 @@ class ObservabilityResult:
         }
         return pd.DataFrame(data, columns=list(OBSERVABILITY_COLUMNS), copy=False)
 
-    def pairs_table(self) -> "pd.DataFrame":
+    def pairs_table(self) -> pd.DataFrame:
         """``indistinguishable.csv``: one row per pair."""
         import pandas as pd
 
         rows = [p.__dict__ for ob in self.observers for p in ob.pairs]
         return pd.DataFrame(rows, columns=list(PAIR_COLUMNS))
 
-    def summary(self) -> "pd.DataFrame":
+    def summary(self) -> pd.DataFrame:
         """Rows of ``observability_summary.csv`` for this scenario."""
         import pandas as pd
 
@@ -171,7 +171,7 @@ def practical_observability(fisher: FisherResult, d: np.ndarray) -> dict[str, fl
     }
 
 
-def settings_for(scenario: "Scenario", order: int | None = None) -> "ObservabilitySettings":
+def settings_for(scenario: Scenario, order: int | None = None) -> ObservabilitySettings:
     """The scenario's observability settings with an optional ``order`` override.
 
     Raises
@@ -197,7 +197,7 @@ def settings_for(scenario: "Scenario", order: int | None = None) -> "Observabili
 
 
 
-def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", trajectory: Trajectory, observer) -> ObserverObservability:
+def analyse_observer(scenario: Scenario, settings: ObservabilitySettings, trajectory: Trajectory, observer) -> ObserverObservability:
     """Run the three analyses for one observer (see the module docstring).
 
     Parameters
@@ -288,7 +288,7 @@ def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", tr
     return ObserverObservability(observer.name, model.name, lie, ranks, rank_exact, fisher, symmetries, tuple(pairs))
 
 
-def analyse(scenario: "Scenario", order: int | None = None, trajectory: Trajectory | None = None) -> ObservabilityResult:
+def analyse(scenario: Scenario, order: int | None = None, trajectory: Trajectory | None = None) -> ObservabilityResult:
     """The observability analysis of every observer of a scenario.
 
     Parameters

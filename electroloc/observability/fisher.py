@@ -28,8 +28,9 @@ sum).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -198,7 +199,7 @@ def fisher_information(
 
 
 def fisher_along(
-    model: "SensorModel", params: Mapping[str, float], trajectory: Trajectory, steps: StepInputs, dt: float,
+    model: SensorModel, params: Mapping[str, float], trajectory: Trajectory, steps: StepInputs, dt: float,
     sigma: np.ndarray, window_steps: int, refs: np.ndarray, rank_tol: float, block_windows: int | None = None,
 ) -> FisherResult:
     """:func:`fisher_information` along a trajectory, with the Jacobians and transitions made block by block.

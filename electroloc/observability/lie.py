@@ -6,8 +6,9 @@ See :mod:`electroloc.observability` for the method.
 from __future__ import annotations
 
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -89,7 +90,7 @@ class LieMatrix:
         return out.reshape(shape + (self.n_rows, 2))
 
 
-def derivative_symbol(name: str, k: int) -> "sympy.Symbol":
+def derivative_symbol(name: str, k: int) -> sympy.Symbol:
     """The symbol of the ``k``-th time derivative of input ``name`` (``k = 0``: the input)."""
     import sympy as sp
 
@@ -107,17 +108,17 @@ ISOTROPIC_RTOL = 1.0e-9
 #: compiled expressions' temporaries then take a fixed few MB, whatever its length.
 CHUNK = 8192
 
-_LIE_CACHE: "weakref.WeakKeyDictionary[Any, dict[int, LieMatrix]]" = weakref.WeakKeyDictionary()
+_LIE_CACHE: weakref.WeakKeyDictionary[Any, dict[int, LieMatrix]] = weakref.WeakKeyDictionary()
 
 
-def require_symbolic(model: "SensorModel", what: str) -> None:
+def require_symbolic(model: SensorModel, what: str) -> None:
     """Raise :class:`PluginError` unless ``model`` has the ``symbolic`` capability (needed by ``what``)."""
     if not model.supports("symbolic"):
         raise PluginError(f"sensor '{model.name}' is a numeric model: {what} needs a symbolic one "
                           "(sympy expressions); the Fisher information and the pair search work with either")
 
 
-def check_alpha_dependence(model: "SensorModel") -> None:
+def check_alpha_dependence(model: SensorModel) -> None:
     """Raise :class:`PluginError` unless some channel of ``model`` depends on ``alpha``."""
     from ..sensor import symbols
 
@@ -131,7 +132,7 @@ def check_alpha_dependence(model: "SensorModel") -> None:
         )
 
 
-def lie_matrix(model: "SensorModel", order: int) -> LieMatrix:
+def lie_matrix(model: SensorModel, order: int) -> LieMatrix:
     """Build (once per model and order) the observability matrix from extended Lie derivatives.
 
     Parameters

@@ -6,8 +6,9 @@ See :mod:`electroloc.observability` for the method.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Mapping, Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -82,7 +83,7 @@ class WindowPaths:
     cum90: np.ndarray
 
     @classmethod
-    def build(cls, dalpha: np.ndarray, u: StepInputs, dt: float) -> "WindowPaths":
+    def build(cls, dalpha: np.ndarray, u: StepInputs, dt: float) -> WindowPaths:
         """From the window's angle increments and its ``n`` steps' inputs (``dt`` in s)."""
         dalpha = np.asarray(dalpha, dtype=np.float64)
         step0, _, _ = rk4_increment(dalpha[:-1], u, dt, jacobian=False)
@@ -118,7 +119,7 @@ def gap_of(y1: np.ndarray, y2: np.ndarray, sigma: np.ndarray) -> np.ndarray:
     return np.sqrt(np.mean(np.sum(((y2 - y1) / sigma) ** 2, axis=-1), axis=-1))
 
 
-def output_gap(model: "SensorModel", params: Mapping[str, float], sigma: np.ndarray, path1, path2,
+def output_gap(model: SensorModel, params: Mapping[str, float], sigma: np.ndarray, path1, path2,
                chunk: int = 8192) -> float:
     """:func:`gap_of` between the outputs along two paths ``(d, alpha)`` (m, rad).
 
@@ -135,7 +136,7 @@ def output_gap(model: "SensorModel", params: Mapping[str, float], sigma: np.ndar
     return math.sqrt(total / n) if n else float("nan")
 
 
-def _lowest_valid_distance(model: "SensorModel", params: Mapping[str, float]) -> float:
+def _lowest_valid_distance(model: SensorModel, params: Mapping[str, float]) -> float:
     """Smallest ``d`` (m) inside the domain for every angle, plus a radius of clearance.
 
     Assumes the domain clearance has the form ``d - h(alpha)`` (true of the
@@ -222,7 +223,7 @@ def _quantised(values: np.ndarray) -> np.ndarray:
 
 
 def _grid_starts(
-    model: "SensorModel", params: Mapping[str, float], sigma: np.ndarray, y1: np.ndarray, paths: WindowPaths,
+    model: SensorModel, params: Mapping[str, float], sigma: np.ndarray, y1: np.ndarray, paths: WindowPaths,
     z1: np.ndarray, lo: np.ndarray, hi: np.ndarray, refs: np.ndarray, separation: float, starts: int,
     maps: Sequence[StateMap] = (),
 ) -> list[np.ndarray]:
@@ -279,7 +280,7 @@ def _grid_starts(
 
 
 def search_window(
-    model: "SensorModel",
+    model: SensorModel,
     params: Mapping[str, float],
     sigma: np.ndarray,
     x1: tuple[float, float],
@@ -397,7 +398,7 @@ def search_window(
     return min(tied, key=lambda c: (angle_offset(c[1], z1[1]), c[0]))
 
 
-def _noise(scenario: "Scenario", model: "SensorModel") -> np.ndarray:
+def _noise(scenario: Scenario, model: SensorModel) -> np.ndarray:
     sigma = np.array([scenario.noise[c] for c in model.channels], dtype=np.float64)
     for c, value in zip(model.channels, sigma):
         if not value > 0:
@@ -406,11 +407,11 @@ def _noise(scenario: "Scenario", model: "SensorModel") -> np.ndarray:
 
 
 def search_pairs(
-    scenario: "Scenario",
-    settings: "ObservabilitySettings",
+    scenario: Scenario,
+    settings: ObservabilitySettings,
     trajectory: Trajectory,
     observer: str,
-    model: "SensorModel",
+    model: SensorModel,
     steps: StepInputs | None = None,
     params: Mapping[str, float] | None = None,
 ) -> list[Pair]:

@@ -27,13 +27,15 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ..motion import TWO_PI, StepInputs, wrap_angle  # noqa: F401  (wrap_angle re-exported)
 from ..sensor import BoundSensor
+
 
 class FilterState:
     """The estimates and covariances of a batch of runs at one time.
@@ -72,7 +74,7 @@ class FilterState:
     def components(self) -> tuple:
         return (self.d, self.alpha, self.P_dd, self.P_da, self.P_aa, self.nis)
 
-    def select(self, mask: Any, other: "FilterState") -> "FilterState":
+    def select(self, mask: Any, other: FilterState) -> FilterState:
         """Runs where ``mask`` is true from ``self``, the others from ``other``."""
         if self.scalar:
             return self if mask else other
@@ -94,7 +96,7 @@ class FilterState:
         return finite & (self.P_dd > 0) & (self.P_aa > 0) & (det > 0)
 
     @classmethod
-    def from_arrays(cls, x0: np.ndarray, P0: np.ndarray, batch: bool = False) -> "FilterState":
+    def from_arrays(cls, x0: np.ndarray, P0: np.ndarray, batch: bool = False) -> FilterState:
         """A batch state from ``x0`` ``(N, 2)`` and ``P0`` ``(N, 2, 2)``; floats when ``N = 1``, unless ``batch``."""
         x0 = np.asarray(x0, dtype=np.float64)
         P0 = np.asarray(P0, dtype=np.float64)

@@ -45,7 +45,8 @@ to 1e-10, and against a 50-digit reference at small noise.
 from __future__ import annotations
 
 import math
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 import scipy.linalg

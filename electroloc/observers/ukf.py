@@ -55,12 +55,13 @@ same arithmetic; only the EKF has a separate ``math`` fast path.
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from collections.abc import Mapping
+from typing import Any
 
 import numpy as np
 
 from ..motion import rk4_increment
-from .base import input_noise_covariance, BatchFilter, FilterProblem, FilterState, wrap_angle
+from .base import BatchFilter, FilterProblem, FilterState, input_noise_covariance, wrap_angle
 
 __all__ = ["UKF"]
 

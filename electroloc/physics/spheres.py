@@ -62,9 +62,9 @@ to a tolerance and returns the difference as the error estimate.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from functools import lru_cache
-from typing import Sequence
+from functools import cache
 
 import numpy as np
 
@@ -88,7 +88,7 @@ def n_coefficients(degree: int) -> int:
     return (degree + 1) * (degree + 2) // 2
 
 
-@lru_cache(maxsize=None)
+@cache
 def _harmonic_index(degree: int) -> tuple[np.ndarray, np.ndarray]:
     """``(l, m)`` of each coefficient, ordered by ``l`` then ``m``."""
     ls = [l for l in range(degree + 1) for _ in range(l + 1)]

@@ -16,11 +16,29 @@ path, in one line.
 """
 
 from .build import (
-    DEFAULT_NOISE, DEFAULT_P0, DEFAULT_Q, DEFAULT_THRESHOLD, MAX_SAMPLES, from_mapping, load_config, load_scenario,
-    override, resolve_input_file, set_path, split_path,
+    DEFAULT_NOISE,
+    DEFAULT_P0,
+    DEFAULT_Q,
+    DEFAULT_THRESHOLD,
+    MAX_SAMPLES,
+    from_mapping,
+    load_config,
+    load_scenario,
+    override,
+    resolve_input_file,
+    set_path,
+    split_path,
 )
 from .model import (
-    Convergence, Detection, Inputs, ObservabilitySettings, ObserverSpec, Odometry, Scenario, Signal, TruthSpec,
+    Convergence,
+    Detection,
+    Inputs,
+    ObservabilitySettings,
+    ObserverSpec,
+    Odometry,
+    Scenario,
+    Signal,
+    TruthSpec,
 )
 from .schema import BLOCKS, Key, json_schema, markdown_table
 from .yamlio import load_yaml, parse_yaml

@@ -9,21 +9,29 @@ key in ``docs/scenarios.md`` (its tables are generated from
 from __future__ import annotations
 
 import copy
-import math
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from ..errors import ElectrolocError, ParameterError, ScenarioError, shown
 from ..sensor import PHYSICAL, Response, check_params
 from .model import (
-    Convergence, Detection, Inputs, ObservabilitySettings, ObserverSpec, Odometry, Scenario, Signal, TruthSpec,
+    Convergence,
+    Detection,
+    Inputs,
+    ObservabilitySettings,
+    ObserverSpec,
+    Odometry,
+    Scenario,
+    Signal,
+    TruthSpec,
 )
-from .schema import BLOCKS, CONFIG_TOP, REQUIRED, Key, Reader, block, integer, number, string
-from .yamlio import load_yaml, parse_yaml
+from .schema import BLOCKS, CONFIG_TOP, Key, Reader, block, number, string
+from .yamlio import load_yaml
 
 __all__ = ["DEFAULT_NOISE", "DEFAULT_P0", "DEFAULT_Q", "DEFAULT_THRESHOLD", "MAX_SAMPLES", "from_mapping",
            "load_config", "load_scenario", "override", "resolve_input_file"]
@@ -593,8 +601,8 @@ def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool) -> 
 
 def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odometry, world,
               input_files) -> ObserverSpec:
-    from ..plugins import load_observer
     from ..calibration import apply_calibration
+    from ..plugins import load_observer
 
     r = Reader(file, entry, f"observers[{i}]")
     keys = block("observer")

@@ -12,8 +12,9 @@ its filter and tuning. They meet only through a log (:mod:`electroloc.logs`).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 

@@ -12,8 +12,9 @@ from __future__ import annotations
 import difflib
 import math
 import re
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 from ..errors import ScenarioError, shown
 from ..sensor.parameters import PHYSICAL
@@ -329,7 +330,7 @@ class Reader:
             return string(self.file, self.key(key.name), raw, key)
         raise AssertionError(key.kind)  # pragma: no cover
 
-    def sub(self, name: str, default: Any = REQUIRED) -> "Reader":
+    def sub(self, name: str, default: Any = REQUIRED) -> Reader:
         return Reader(self.file, self.raw(name, default), self.key(name))
 
 

@@ -12,7 +12,7 @@ from .base import RESERVED_COLUMNS, BoundSensor, SensorModel, validate_declarati
 from .numeric import TABLE_PARAMETERS, NumericSensor, TableBound
 from .parameters import PHYSICAL, PHYSICAL_KEYS, ParameterSpec, check_params
 from .response import Response, ResponseBound, SubsetBound
-from .symbolic import Symbols, SymbolicBound, SymbolicSensor, guarded, symbols
+from .symbolic import SymbolicBound, SymbolicSensor, Symbols, guarded, symbols
 
 #: Backwards-compatible names of the 0.1 API.
 PARAMETERS = PHYSICAL

@@ -22,7 +22,8 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
-from typing import Any, ClassVar, Mapping
+from collections.abc import Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
@@ -100,10 +101,10 @@ class SensorModel(ABC):
 
     # --------------------------------------------------------------- binding
     @abstractmethod
-    def _bind(self, values: dict[str, float | int]) -> "BoundSensor":
+    def _bind(self, values: dict[str, float | int]) -> BoundSensor:
         """Build the bound form for validated parameter ``values``."""
 
-    def bind(self, params: Mapping[str, Any]) -> "BoundSensor":
+    def bind(self, params: Mapping[str, Any]) -> BoundSensor:
         """Fix the parameters once, for fast repeated evaluation (cached per parameter set).
 
         Parameters

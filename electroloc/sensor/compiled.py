@@ -55,8 +55,9 @@ import sys
 import tempfile
 import types
 import warnings
+from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
-from typing import Any, Callable, Iterable, Mapping
+from typing import Any
 
 from ..errors import CacheError
 from .cache import ENV_VAR, CacheWarning, cache_dir, key_hash

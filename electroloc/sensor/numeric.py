@@ -40,15 +40,16 @@ import math
 import os
 import time
 from abc import abstractmethod
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Callable, ClassVar, Mapping, Sequence
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ..errors import ElectrolocError, ParameterError, PluginError
 from .base import BoundSensor, SensorModel
 from .cache import check_writable, load_table, store_table, table_path
-from .parameters import PHYSICAL_KEYS, ParameterSpec
+from .parameters import ParameterSpec
 from .spline import BicubicSpline, UniformGrid
 
 __all__ = [
@@ -382,7 +383,7 @@ class NumericSensor(SensorModel):
                 report(done, n, label)
         return vals, errs
 
-    def _bind(self, values: dict[str, float | int]) -> "TableBound":
+    def _bind(self, values: dict[str, float | int]) -> TableBound:
         # The table is built (or loaded) when first evaluated, not here: the
         # domain (a matter of geometry) is known at once, so validating a
         # scenario never waits for a tabulation.

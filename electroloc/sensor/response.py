@@ -14,8 +14,9 @@ the Jacobian scales with the gain.
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -32,12 +33,12 @@ class Response:
     offset: tuple[float, ...]
 
     @classmethod
-    def identity(cls, n_channels: int) -> "Response":
+    def identity(cls, n_channels: int) -> Response:
         return cls((1.0,) * n_channels, (0.0,) * n_channels)
 
     @classmethod
     def from_mappings(cls, channels: Sequence[str], gain: Mapping[str, float] | None = None,
-                      offset: Mapping[str, float] | None = None) -> "Response":
+                      offset: Mapping[str, float] | None = None) -> Response:
         gain, offset = dict(gain or {}), dict(offset or {})
         return cls(tuple(float(gain.get(c, 1.0)) for c in channels), tuple(float(offset.get(c, 0.0)) for c in channels))
 

@@ -26,8 +26,9 @@ from __future__ import annotations
 import math
 import sys
 from abc import abstractmethod
+from collections.abc import Callable, Mapping, Sequence
 from functools import cached_property
-from typing import TYPE_CHECKING, Any, Callable, ClassVar, Mapping, Sequence
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -90,16 +91,16 @@ class Symbols:
         self._own: dict[str, Any] = {}
 
     @property
-    def state(self) -> tuple["sympy.Symbol", "sympy.Symbol"]:
+    def state(self) -> tuple[sympy.Symbol, sympy.Symbol]:
         """``(d, alpha)``."""
         return (self.d, self.alpha)
 
     @property
-    def parameters(self) -> tuple["sympy.Symbol", ...]:
+    def parameters(self) -> tuple[sympy.Symbol, ...]:
         """The physical parameter symbols in :data:`PHYSICAL_KEYS` order."""
         return tuple(getattr(self, key) for key in PHYSICAL_KEYS)
 
-    def parameter(self, key: str) -> "sympy.Symbol":
+    def parameter(self, key: str) -> sympy.Symbol:
         """The symbol of a model's own parameter ``key`` (real)."""
         import sympy as sp
 
@@ -137,10 +138,10 @@ class SymbolicSensor(SensorModel):
 
     # ----------------------------------------------------------------- plugin API
     @abstractmethod
-    def expressions(self, s: Symbols) -> Mapping[str, "sympy.Expr"]:
+    def expressions(self, s: Symbols) -> Mapping[str, sympy.Expr]:
         """Return ``{channel: sympy expression}`` in ``s.d``, ``s.alpha`` and parameters."""
 
-    def domain_expression(self, s: Symbols) -> "sympy.Expr":
+    def domain_expression(self, s: Symbols) -> sympy.Expr:
         """Clearance (m) that must stay positive for the model to be valid.
 
         The default, for a dipole of two poles of radius ``R`` a distance
@@ -153,7 +154,7 @@ class SymbolicSensor(SensorModel):
         return s.d - s.L / 2 * sp.Abs(sp.cos(s.alpha)) - s.R
 
     # ------------------------------------------------------------ derived, cached
-    def parameter_symbols(self) -> tuple["sympy.Symbol", ...]:
+    def parameter_symbols(self) -> tuple[sympy.Symbol, ...]:
         """The physical parameter symbols, then the model's own, in argument order."""
         s = symbols()
         return s.parameters + tuple(s.parameter(p.key) for p in self.own_parameters())
@@ -164,7 +165,7 @@ class SymbolicSensor(SensorModel):
         return tuple(float(values[k]) for k in (*PHYSICAL_KEYS, *(p.key for p in self.own_parameters())))
 
     @cached_property
-    def symbolic(self) -> dict[str, "sympy.Expr"]:
+    def symbolic(self) -> dict[str, sympy.Expr]:
         """The validated channel expressions, keyed by channel name."""
         import sympy as sp
 
@@ -196,7 +197,7 @@ class SymbolicSensor(SensorModel):
         return out
 
     @cached_property
-    def symbolic_jacobian(self) -> "sympy.Matrix":
+    def symbolic_jacobian(self) -> sympy.Matrix:
         """``d g / d (d, alpha)``, an ``(n_channels, 2)`` sympy matrix."""
         import sympy as sp
 
@@ -205,7 +206,7 @@ class SymbolicSensor(SensorModel):
         return g.jacobian(sp.Matrix(s.state))
 
     @cached_property
-    def _domain(self) -> "sympy.Expr":
+    def _domain(self) -> sympy.Expr:
         import sympy as sp
 
         expr = guarded(self, "domain_expression()", self.domain_expression, symbols())
@@ -280,7 +281,7 @@ class SymbolicSensor(SensorModel):
         return hashlib.sha256(text.encode("utf-8")).hexdigest()
 
     @cached_property
-    def _compiled(self) -> "_Compiled":
+    def _compiled(self) -> _Compiled:
         """The compiled functions: loaded from the cache (no sympy), else built with sympy and stored."""
         key = self.compiled_key()
         if key is not None:
@@ -297,7 +298,7 @@ class SymbolicSensor(SensorModel):
                         return loaded
         return self._build_compiled(key)
 
-    def _build_compiled(self, key: dict[str, Any] | None) -> "_Compiled":
+    def _build_compiled(self, key: dict[str, Any] | None) -> _Compiled:
         functions = {
             "fused": self._compile(self._fused_exprs),
             # The math module on Python floats costs ~0.1 us an operation against
@@ -314,7 +315,7 @@ class SymbolicSensor(SensorModel):
                 _cache.store_entry(self.name, key, payload)
         return _Compiled(functions, {}, key, payload, from_cache=False)
 
-    def _matches(self, exprs: Mapping[str, Any], compiled: "_Compiled") -> bool:
+    def _matches(self, exprs: Mapping[str, Any], compiled: _Compiled) -> bool:
         """Whether a loaded entry was compiled from ``exprs`` (warns if not)."""
         if self._srepr_digest(exprs) == compiled.payload["srepr"]:
             return True
@@ -388,7 +389,7 @@ class SymbolicSensor(SensorModel):
                     _cache.store_entry(self.name, compiled.key, compiled.payload)
         return compiled.free[channel]
 
-    def _bind(self, values: dict[str, float | int]) -> "SymbolicBound":
+    def _bind(self, values: dict[str, float | int]) -> SymbolicBound:
         return SymbolicBound(self, values)
 
 
@@ -406,7 +407,7 @@ class SymbolicBound(BoundSensor):
         self.arguments = tuple(float(self.params[k]) for k in (*PHYSICAL_KEYS, *(p.key for p in model.own_parameters())))
         self._attach(model._compiled)
 
-    def _attach(self, compiled: "_Compiled") -> None:
+    def _attach(self, compiled: _Compiled) -> None:
         self._fn = compiled.functions["fused"]
         self._scalar_fn = compiled.functions["fused_scalar"]
         self._margin = compiled.functions["margin"]
@@ -470,7 +471,7 @@ class _Compiled:
         self.functions, self.free, self.key, self.payload, self.from_cache = functions, free, key, payload, from_cache
 
     @classmethod
-    def from_payload(cls, sensor: str, key: dict, payload: dict) -> "_Compiled":
+    def from_payload(cls, sensor: str, key: dict, payload: dict) -> _Compiled:
         """Re-create every function of a stored entry (raises on anything malformed)."""
         if set(payload["functions"]) != set(cls.FUNCTIONS) or not isinstance(payload["srepr"], str):
             raise ValueError("its functions are not the expected ones")

@@ -23,7 +23,8 @@ import pickle
 import struct
 import subprocess
 import sys
-from typing import Any, Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any
 
 from ..errors import ElectrolocError
 

@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import collections
 import signal
-from typing import Any, Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 from ..errors import ElectrolocError
 

@@ -23,9 +23,10 @@ from __future__ import annotations
 import hashlib
 import itertools
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 from ..errors import ElectrolocError, ScenarioError
 from ..scenario import Scenario, load_scenario, override
@@ -204,11 +205,11 @@ def unit_key(scenario: Scenario, observer: str, runs: int) -> str:
     models it uses and the observer's filter plugin. The chunking is not
     part of it: it does not change the result.
     """
+    import numpy as np
+
     from .. import __version__
     from ..plugins import OBSERVER_GROUP, provider
     from ..provenance import model_providers, sha256_bytes
-
-    import numpy as np
 
     raw = {k: v for k, v in dict(scenario.raw).items() if k not in _INERT_KEYS}
     index = [o.name for o in scenario.observers].index(observer)
