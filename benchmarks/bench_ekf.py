@@ -52,10 +52,11 @@ def main() -> None:
         start = detection_start(sc, spec, y)
         x0 = np.array(spec.initial_estimates)
         P0 = spec.matrix("P0")
-        single = median_ms(lambda: run_filter(filt, y, x0[:1], P0, start[:1]), args.repeats)
+        # The closures below are timed at once, in this iteration (B023 cannot see that).
+        single = median_ms(lambda: run_filter(filt, y, x0[:1], P0, start[:1]), args.repeats)  # noqa: B023
         # Every one of the 1,400 steps filtered (gate open from t = 0): the worst case.
-        full = median_ms(lambda: run_filter(filt, y, x0[:1], P0, np.zeros(1, int)), args.repeats)
-        batch = median_ms(lambda: run_filter(filt, y, x0, P0, np.repeat(start[:1], len(x0))), args.repeats)
+        full = median_ms(lambda: run_filter(filt, y, x0[:1], P0, np.zeros(1, int)), args.repeats)  # noqa: B023
+        batch = median_ms(lambda: run_filter(filt, y, x0, P0, np.repeat(start[:1], len(x0))), args.repeats)  # noqa: B023
         channels = len(sim.measurements[spec.sensor].channels)
         print(f"  {spec.name} ({spec.sensor}, {channels} channel(s)): one run, gated as in the scenario "
               f"{single:.1f} ms; one run, all {sc.n_steps} steps filtered {full:.1f} ms; "

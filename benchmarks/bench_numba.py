@@ -149,8 +149,9 @@ def main() -> int:
             d, alpha = rng.uniform(0.6, 4.0, n), rng.uniform(-math.pi, math.pi, n)
             ref = np.stack([np.broadcast_to(np.asarray(v, dtype=np.float64), d.shape) for v in bound.fused(d, alpha)])
             got = np.stack(fused(d, alpha))
-            t_np = best_time(lambda: bound.fused(d, alpha), opts.repeats)
-            t_nb = best_time(lambda: fused(d, alpha), opts.repeats)
+            # Timed at once, in this iteration (B023 cannot see that).
+            t_np = best_time(lambda: bound.fused(d, alpha), opts.repeats)  # noqa: B023
+            t_nb = best_time(lambda: fused(d, alpha), opts.repeats)  # noqa: B023
             print(f"  {name:17s} N = {n:6d}: numpy {t_np * 1e3:7.3f} ms, numba {t_nb * 1e3:7.3f} ms "
                   f"({t_np / t_nb:4.1f}x); largest difference {rel_diff(got, ref):.1e} elementwise, "
                   f"{row_diff(got, ref):.1e} of the output's scale")
@@ -169,18 +170,20 @@ def main() -> int:
         sensor = filt.sensor
         spent = [0.0]
         numpy_fused = sensor.fused
+        last = y.shape[0] - 1  # y itself is deleted at the end of the iteration (memory)
 
+        # The two closures are used by the run_filter calls of this iteration only (B023 cannot see that).
         def timed(d, a):
             t0 = clock()
-            out = numpy_fused(d, a)
-            spent[0] += clock() - t0
+            out = numpy_fused(d, a)  # noqa: B023
+            spent[0] += clock() - t0  # noqa: B023
             return out
 
         finals = {}
 
         def keep_last(k, state, active, diverged, tag=None):
-            if k == y.shape[0] - 1:
-                finals[tag] = [np.array(v, dtype=np.float64) for v in state.components()[:5]]
+            if k == last:  # noqa: B023
+                finals[tag] = [np.array(v, dtype=np.float64) for v in state.components()[:5]]  # noqa: B023
 
         sensor.fused = timed
         t0 = clock()

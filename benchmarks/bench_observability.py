@@ -67,9 +67,9 @@ def main() -> None:
         sigma = np.array([sc.noise[c] for c in model.channels])
         row_scale = 1.0 ** lie.row_order / np.tile(sigma, 2)
 
-        def run():
-            O = lie.evaluate(d, alpha, inputs, sc.params)
-            return scaled_rank(O, row_scale, refs, 1e-6)
+        def run():  # timed at once, in this iteration (B023 cannot see that)
+            O = lie.evaluate(d, alpha, inputs, sc.params)  # noqa: B023
+            return scaled_rank(O, row_scale, refs, 1e-6)  # noqa: B023
 
         med, lo, hi = median_s(run, args.repeats)
         print(f"  {sensor} ({lie.n_rows}x2): {med:.3f} s ({lo:.3f}-{hi:.3f}); sympy build + lambdify once {build:.2f} s")

@@ -94,7 +94,7 @@ def main() -> int:
     try:
         if opts.busy:
             burner = subprocess.Popen([sys.executable, "-c", "while True: pass"])
-        argv = lambda n: base + ["observe", str(SCENARIO), "--runs", str(n), "--out", str(out / "o"), "--force",
+        argv = lambda n: base + ["observe",  # noqa: E731 str(SCENARIO), "--runs", str(n), "--out", str(out / "o"), "--force",
                                  "--no-figures"]
         measure(argv(1), env)  # warm-up: the compiled-code cache, the disk cache
         fixed = [measure(argv(1), env) for _ in range(3)]

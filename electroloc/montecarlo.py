@@ -433,7 +433,8 @@ def step_costs(
         # Drawing the realisations (before the sensor's first sample): per run
         # it costs the same whatever N, so a few runs measure it.
         few = min(int(n_runs), 32)
-        setup = _median_time(lambda: noise_realisations(sc, sensor, clean, range(few)), clock) * n_runs / few
+        # The closures timed here run at once, in this iteration (B023 cannot see that).
+        setup = _median_time(lambda: noise_realisations(sc, sensor, clean, range(few)), clock) * n_runs / few  # noqa: B023
         # The nominal log: it carries the truth's free values, which an observer
         # with free_value 'truth' compares with (the scenario alone does not).
         log = simulation.log(sensor)
@@ -454,8 +455,8 @@ def step_costs(
                 start = np.full(n_runs, first, dtype=np.int64)
 
                 def pilot():
-                    summary = _StepSummary(sc, tr.d[k0:k0 + k], tr.alpha[k0:k0 + k], n_runs, m, None)
-                    run_filter(filt, y, x0, P0, start, callback=summary, keep=keep_runs)
+                    summary = _StepSummary(sc, tr.d[k0:k0 + k], tr.alpha[k0:k0 + k], n_runs, m, None)  # noqa: B023
+                    run_filter(filt, y, x0, P0, start, callback=summary, keep=keep_runs)  # noqa: B023
 
                 if label == "active":  # untimed: the first call of a filter and its summaries pays one-off costs
                     summary = _StepSummary(sc, tr.d[k0:k0 + 2], tr.alpha[k0:k0 + 2], n_runs, m, None)

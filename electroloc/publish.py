@@ -192,7 +192,7 @@ def _is_ours(path: str) -> bool:
 
 def _size(path: str) -> int:
     total = 0
-    for root, dirs, files in os.walk(path):
+    for root, _dirs, files in os.walk(path):
         for name in files:
             with contextlib.suppress(OSError):
                 total += os.lstat(os.path.join(root, name)).st_size
@@ -215,7 +215,7 @@ def _clean_name(parent: Path, name: str, found: list[tuple[str, str, float]], re
             olds = olds[1:]
         except OSError as exc:
             report(f"could not restore {final} from {olds[0][0]}: {exc.strerror or exc}")
-    for path, kind, _ in rest + olds:
+    for path, _kind, _ in rest + olds:
         if not _is_ours(path):
             report(f"left {path} alone: it is named like an electroloc staging folder but has no {MARKER}")
             continue

@@ -233,7 +233,7 @@ def test_a_key_that_misses_a_change_is_caught_when_the_expressions_are_built(cac
     assert model._compiled.from_cache
     np.testing.assert_array_equal(bound.measure(2.0, 0.3), before)  # stale, as the key cannot tell
     with pytest.warns(CacheWarning, match="does not match the expressions"):
-        model.symbolic  # e.g. the observability analysis builds them
+        model.symbolic  # noqa: B018 - builds them, as e.g. the observability analysis does
     # The bound sensor now uses the rebuilt code: I = gamma e R (1 + 2/d).
     expected = 0.01 * 1.0 * 0.05 * (1 + 2 / 2.0)
     assert bound.measure(2.0, 0.3)[0] == pytest.approx(expected, rel=1e-15)
@@ -249,7 +249,7 @@ def test_expressions_built_before_the_entry_is_loaded_are_compared_too(cache, to
     module.Toy().measure(2.0, 0.3, PARAMS)  # stores the entry of 1 + 1/d
     monkeypatch.setattr(module, "term", _other_term)
     model = module.Toy()
-    model.symbolic  # built first, as the observability analysis does
+    model.symbolic  # noqa: B018 - built first, as the observability analysis does
     with pytest.warns(CacheWarning, match="does not match the expressions"):
         assert not model._compiled.from_cache
     assert model.measure(2.0, 0.3, PARAMS)[0] == pytest.approx(0.01 * 0.05 * (1 + 2 / 2.0), rel=1e-15)

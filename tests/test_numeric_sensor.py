@@ -112,7 +112,7 @@ def test_measure_and_jacobian_outside_the_table_raise_domain_error(cache):
 def test_a_table_is_built_once_per_parameter_set_and_then_read_from_the_cache(cache):
     params = {**PHYS, **GRID}
     Toy.calls = 0
-    Toy().bind(params).table
+    Toy().bind(params).table  # noqa: B018 - builds or reads it
     built = Toy.calls
     assert built > 0
     files = sorted((cache / "tables").glob("toy-eq6-*.npz"))
@@ -121,8 +121,8 @@ def test_a_table_is_built_once_per_parameter_set_and_then_read_from_the_cache(ca
     table = Toy().bind(params).table
     assert Toy.calls == built and table.seconds == 0.0 and table.path == str(files[0])
     # Another parameter value (physical or own) is another table.
-    Toy().bind({**params, "conductivity": 0.02}).table
-    Toy().bind({**params, "scale": 2.0}).table
+    Toy().bind({**params, "conductivity": 0.02}).table  # noqa: B018 - builds or reads it
+    Toy().bind({**params, "scale": 2.0}).table  # noqa: B018 - builds or reads it
     assert Toy.calls == 3 * built
     assert len(list((cache / "tables").glob("toy-eq6-*.npz"))) == 3
     np.testing.assert_allclose(Toy().measure(2.0, 0.4, {**params, "scale": 2.0}),
@@ -133,11 +133,11 @@ def test_a_new_plugin_version_never_reuses_an_old_table(cache):
     params = {**PHYS, **GRID}
     old = Toy()
     old.version = "1.0"
-    old.bind(params).table
+    old.bind(params).table  # noqa: B018 - builds or reads it
     Toy.calls = 0
     new = Toy()
     new.version = "1.1"
-    new.bind(params).table
+    new.bind(params).table  # noqa: B018 - builds or reads it
     assert Toy.calls > 0
     assert len(list((cache / "tables").glob("toy-eq6-*.npz"))) == 2
 
@@ -145,7 +145,7 @@ def test_a_new_plugin_version_never_reuses_an_old_table(cache):
 @pytest.mark.parametrize("damage", ["truncate", "garbage", "values", "key"])
 def test_a_stale_or_corrupt_table_is_rebuilt_never_trusted(cache, damage):
     params = {**PHYS, **GRID}
-    Toy().bind(params).table
+    Toy().bind(params).table  # noqa: B018 - builds or reads it
     (path,) = (cache / "tables").glob("toy-eq6-*.npz")
     good = Toy().measure(2.0, 0.4, params)
     if damage == "truncate":
@@ -172,7 +172,7 @@ def test_a_stale_or_corrupt_table_is_rebuilt_never_trusted(cache, damage):
     Toy.calls = 0
     with warnings.catch_warnings():
         warnings.simplefilter("error", CacheWarning)
-        Toy().bind(params).table
+        Toy().bind(params).table  # noqa: B018 - builds or reads it
     assert Toy.calls == 0
 
 

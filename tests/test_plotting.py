@@ -199,7 +199,7 @@ def test_observe_paths_show_where_each_run_put_the_wall(observations):
     assert labels == expected
     assert "Ofk1 [2.5, 0.1]: mirror" in labels  # the paper's test 3 finding, as Table II has it
     centre = np.array([tr.x[-1], tr.y[-1]])
-    for (name, run), segs in zip(obs.runs.items(), ([0, 1], [2, 3])):
+    for (_name, run), segs in zip(obs.runs.items(), ([0, 1], [2, 3])):
         for i, k in zip(range(2), segs):
             line = [ln for ln in ax.get_lines() if ln.get_label() == expected[k]][0]
             (ax_, ay), (bx, by) = np.column_stack([line.get_xdata(), line.get_ydata()])

@@ -94,7 +94,7 @@ def signalled(tmp_path_factory):
     res = CliRunner().invoke(main, ["simulate", str(old), "--out", str(template / "out")])
     assert res.exit_code == 0, res.output
     children = {}
-    for case, (sig, point, fallback) in CASES.items():
+    for case, (_sig, point, fallback) in CASES.items():
         folder = base / case
         shutil.copytree(template, folder)
         flag = base / f"{case}.flag"

@@ -56,7 +56,7 @@ def test_unknown_package_attribute_is_an_attribute_error():
     import electroloc
 
     with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
-        electroloc.no_such_name
+        electroloc.no_such_name  # noqa: B018 - the attribute read is the test
 
 
 # ------------------------------------------------------------------ --no-figures

@@ -238,7 +238,7 @@ def analyse_observer(scenario: Scenario, settings: ObservabilitySettings, trajec
         k_pi = np.round(trajectory.alpha / np.pi)
         on_axis = np.abs(trajectory.alpha - k_pi * np.pi) <= 1e-12
         still = np.ones(len(t), dtype=bool)
-        for (name, k), values in u_all.items():
+        for (name, _k), values in u_all.items():
             if name == "psi_dot":
                 still &= values == 0.0
         structural = on_axis & still

@@ -580,7 +580,7 @@ def estimates_figure(observation, ax=None):
     a_values = [_angle_line(a_true)] if a_true is not None else []
     d_bands: list[float] = []
     a_bands: list[float] = []
-    for (n, name, run, i), kw in zip(series, styles):
+    for (_n, name, run, i), kw in zip(series, styles):
         d0, a0 = run.spec.initial_estimates[i]
         x, P = run.result.x[:, i], run.result.P[:, i]
         live = run.result.active[:, i]
@@ -1271,9 +1271,10 @@ def anees_figure(study, ax=None):
 
 
 __all__ = [
-    "COLUMN_WIDTH", "FIGURE_FORMATS", "PAGE_WIDTH", "STYLE", "anees_figure", "check_figure_format", "draw_path",
-    "estimates_figure", "indistinguishable_cases", "indistinguishable_figure", "new_figure", "observability_figure",
-    "path_figure", "paths_figure", "rmse_figure", "save", "style_context",
+    "COLUMN_WIDTH", "FIGURE_FORMATS", "PAGE_WIDTH", "STYLE", "along_figure", "anees_figure", "calibration_figure",
+    "check_figure_format", "draw_path", "error_map_figure", "estimates_figure", "indistinguishable_cases",
+    "indistinguishable_figure", "new_figure", "observability_figure", "path_figure", "paths_figure", "rmse_figure",
+    "save", "style_context",
 ]
 
 
