@@ -184,7 +184,8 @@ def main() -> int:
         fp = None
     ok = True
     if fp is not None:
-        print(f"  FilterPy ExtendedKalmanFilter ({args.filterpy_runs} runs, one at a time): {fp:>12,.0f} filter-steps/s")
+        print(f"  FilterPy ExtendedKalmanFilter ({args.filterpy_runs} runs, one at a time): "
+              f"{fp:>12,.0f} filter-steps/s")
         for n in (1, 100, 2000, 10000):
             print(f"  ratio at N = {n:>6}: {rates[n] / fp:8.1f}x")
         ratio = rates[2000] / fp

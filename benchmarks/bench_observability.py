@@ -72,7 +72,8 @@ def main() -> None:
             return scaled_rank(O, row_scale, refs, 1e-6)  # noqa: B023
 
         med, lo, hi = median_s(run, args.repeats)
-        print(f"  {sensor} ({lie.n_rows}x2): {med:.3f} s ({lo:.3f}-{hi:.3f}); sympy build + lambdify once {build:.2f} s")
+        print(f"  {sensor} ({lie.n_rows}x2): {med:.3f} s ({lo:.3f}-{hi:.3f}); "
+              f"sympy build + lambdify once {build:.2f} s")
         if med > TARGET_SVD_S:
             missed.append(f"{sensor} matrix + SVD {med:.3f} s > {TARGET_SVD_S} s")
 

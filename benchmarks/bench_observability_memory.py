@@ -105,12 +105,14 @@ else:
     settings = sc.observability
     n = windows * int(round(settings.window / sc.dt))
     from electroloc.motion import Trajectory
-    short = Trajectory(*(getattr(trajectory, f)[: n + 1] if isinstance(getattr(trajectory, f), np.ndarray) else getattr(trajectory, f)
+    short = Trajectory(*(getattr(trajectory, f)[: n + 1] if isinstance(getattr(trajectory, f), np.ndarray)
+                         else getattr(trajectory, f)
                          for f in trajectory.__dataclass_fields__))
     found = [search_pairs(sc, settings, short, ob.name, load_sensor(ob.sensor)) for ob in sc.observers]
     extra = {"windows": windows, "pairs": sum(len(f) for f in found)}
 print(json.dumps({"samples": len(trajectory.t), "before_mb": before, "peak_mb": status_mb("VmHWM"),
-                  "setup_peak_mb": setup_peak, "process_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                  "setup_peak_mb": setup_peak,
+                  "process_peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                   "seconds": time.perf_counter() - t0, **extra}))
 """
 
@@ -150,7 +152,8 @@ def main() -> None:
                 missed.append(f"at rest, {r['samples']} samples: {r['peak_mb']:.0f} MB > {TARGET_MB_AT_1E6:.0f} MB")
             r = measure("analyse", n, 0, folder)
             rows.append(r)
-            print(f"  circling, {r['samples']:>9,} samples: peak {r['peak_mb']:7.1f} MB during the analysis (RSS before it "
+            print(f"  circling, {r['samples']:>9,} samples: peak {r['peak_mb']:7.1f} MB during the analysis "
+                  f"(RSS before it "
                   f"{r['before_mb']:6.1f} MB; simulating the run peaked at {r['setup_peak_mb']:.1f} MB), "
                   f"{r['seconds']:.1f} s, {r['rows']:,} table rows")
             if r["samples"] >= 1_000_000 and r["peak_mb"] > TARGET_MB_AT_1E6:

@@ -47,7 +47,8 @@ class _Group(click.Group):
         except MemoryError:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            click.echo("electroloc: error: out of memory; use fewer --runs, a shorter duration or a larger dt", err=True)
+            click.echo("electroloc: error: out of memory; use fewer --runs, a shorter duration or a larger dt",
+                       err=True)
             ctx.exit(2)
 
 
@@ -190,7 +191,8 @@ def load_scenarios(paths):
     seen = {}
     for sc in scenarios:
         if sc.name in seen:
-            raise ScenarioError(sc.path, "name", f"'{sc.name}' is also the name of {seen[sc.name]}; output folders would clash")
+            raise ScenarioError(sc.path, "name",
+                                f"'{sc.name}' is also the name of {seen[sc.name]}; output folders would clash")
         seen[sc.name] = sc.path
     return scenarios
 
@@ -490,7 +492,8 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
             raise ElectrolocError(f"--observer: {config} declares no observer {shown(unknown[0])}")
     if sensor is None:
         if len(sensors) > 1:
-            raise ElectrolocError(f"--sensor: {config}'s observers use {', '.join(sensors)}; say which one the log holds")
+            raise ElectrolocError(f"--sensor: {config}'s observers use {', '.join(sensors)}; "
+                                  "say which one the log holds")
         sensor = sensors[0]
     elif sensor not in sensors:
         raise ElectrolocError(f"--sensor: no observer of {config} uses {shown(sensor)}")
@@ -525,7 +528,8 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
 @force_option
 @figure_format_option
 @_with_table_progress
-def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: bool, figure_format: str = "png") -> None:
+def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: bool,
+              figure_format: str = "png") -> None:
     """Fit a sensor's calibration from a log with known geometry (truth columns d, alpha).
 
     Fits by weighted least squares the chosen unknowns (a gain and an

@@ -217,9 +217,11 @@ def estimate(
         result = run_filter(filt, log.y, x0, spec.matrix("P0"), start)
         if np.any(start == config.detection.persistence - 1):  # the earliest sample detection can happen at
             j = sensor.channels.index(sensor.model.detection)
-            first = float(np.nanmedian(np.atleast_2d(log.y[:5].reshape(min(5, log.n_samples), -1, len(sensor.channels))[..., j])))
+            first = float(np.nanmedian(np.atleast_2d(
+                log.y[:5].reshape(min(5, log.n_samples), -1, len(sensor.channels))[..., j])))
             warnings.append(
-                f"observer {spec.name}: the wall was 'detected' at the first sample: the log's {sensor.model.detection} "
+                f"observer {spec.name}: the wall was 'detected' at the first sample: "
+                f"the log's {sensor.model.detection} "
                 f"({first:.6g} A) already departs from the observer's free value "
                 f"({float(np.asarray(sensor.free_values())[j]):.6g} A) by more than the threshold. If the robot starts "
                 "far from the wall, the free value is wrong: calibrate the sensor (electroloc calibrate) or set "

@@ -55,8 +55,8 @@ from .simulate import Simulation, measured_inputs, noise_sigmas, sensor_rng
 
 __all__ = [
     "CONSISTENCY_COLUMNS", "MONTECARLO_COLUMNS", "TABLE2_MC_COLUMNS", "MonteCarloRun", "MonteCarloStudy",
-    "consistency_table", "experiment_bound", "monte_carlo", "montecarlo_table", "noise_realisations", "runs_table", "step_costs",
-    "table2_mc",
+    "consistency_table", "experiment_bound", "monte_carlo", "montecarlo_table", "noise_realisations", "runs_table",
+    "step_costs", "table2_mc",
 ]
 
 MONTECARLO_COLUMNS = (
@@ -207,7 +207,10 @@ class _StepSummary:
 
 
 def truth_sensor(scenario: Scenario, sensor: str):
-    """The data-generating model of ``sensor``: its truth model, on the sensor's channels, through the instrument's response."""
+    """The data-generating model of ``sensor``.
+
+    Its truth model, on the sensor's channels, through the instrument's response.
+    """
     from .plugins import load_sensor
     from .sensor import ResponseBound, SubsetBound
 

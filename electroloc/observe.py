@@ -22,7 +22,8 @@ from .scenario import Scenario
 from .simulate import Simulation
 
 TABLE2_COLUMNS = (
-    "test", "observer", "init", "detection_time", "convergence_time", "convergence_distance", "converged_to", "diverged",
+    "test", "observer", "init", "detection_time", "convergence_time", "convergence_distance", "converged_to",
+    "diverged",
 )
 
 
@@ -185,7 +186,8 @@ def _cell(value, fmt: str = "{:.2f}") -> str:
 def table2_markdown(table, observations: Sequence[Observation]) -> str:
     """Table II in Markdown, each row beside the paper's values (``paper_reference``)."""
     refs = {obs.scenario.name: obs.scenario.paper_reference for obs in observations}
-    inits = {(obs.scenario.name, name): run.spec.initial_estimates for obs in observations for name, run in obs.runs.items()}
+    inits = {(obs.scenario.name, name): run.spec.initial_estimates
+             for obs in observations for name, run in obs.runs.items()}
     lines = [
         "# Table II: convergence time and wall distance",
         "",

@@ -125,7 +125,8 @@ def _to_csv(frame, path: Path) -> None:
     # Floats and integers that float64 holds exactly; pandas writes booleans
     # as True/False and would write a huge integer digit for digit.
     exact = kinds and all(k in "fiu" for k in kinds) and all(
-        k == "f" or not len(frame) or int(np.abs(frame[c].to_numpy()).max()) < 2**53 for c, k in zip(frame.columns, kinds)
+        k == "f" or not len(frame) or int(np.abs(frame[c].to_numpy()).max()) < 2**53
+        for c, k in zip(frame.columns, kinds)
     )
     values = frame.to_numpy(dtype=np.float64) if exact else None
     if values is None or not np.isfinite(values).all():

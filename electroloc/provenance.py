@@ -367,7 +367,8 @@ def read_run_record(folder: str | Path) -> dict[str, Any]:
 
 
 def _stored_bytes(path: Path, entry: Any) -> bytes:
-    if not isinstance(entry, dict) or not isinstance(entry.get("content"), str) or not isinstance(entry.get("path"), str):
+    if (not isinstance(entry, dict) or not isinstance(entry.get("content"), str)
+            or not isinstance(entry.get("path"), str)):
         raise OutputError(f"{path}: an entry of 'inputs' is malformed")
     if entry.get("encoding") == "utf-8":
         return entry["content"].encode("utf-8")

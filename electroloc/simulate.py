@@ -152,7 +152,8 @@ def check_domain(scenario: Scenario, trajectory: Trajectory, sensor: str) -> Non
     if bad.size:
         k = int(bad[0])
         raise DomainError(
-            f"{scenario.path}: the trajectory leaves the validity domain of '{spec.model}' at t = {trajectory.t[k]:.4g} s "
+            f"{scenario.path}: the trajectory leaves the validity domain of '{spec.model}' "
+            f"at t = {trajectory.t[k]:.4g} s "
             f"(d = {trajectory.d[k]:.4g} m, alpha = {trajectory.alpha[k]:.4g} rad): {bound.domain_reason()}; "
             "shorten 'duration' or change the inputs"
         )

@@ -252,7 +252,8 @@ def zero_mask(n: int, values: dict[str, np.ndarray], required: tuple[str, ...], 
     return mask
 
 
-def zero_runs(t: np.ndarray, values: dict[str, np.ndarray], required: tuple[str, ...], rel_tol: float = 1e-12) -> list[tuple[int, int]]:
+def zero_runs(t: np.ndarray, values: dict[str, np.ndarray], required: tuple[str, ...],
+              rel_tol: float = 1e-12) -> list[tuple[int, int]]:
     """Maximal runs of samples where every required input is zero.
 
     Parameters

@@ -67,7 +67,8 @@ class Golden:
             frame.to_csv(path, index=False, float_format="%.12g", lineterminator="\n")
             pytest.fail(f"golden {path.relative_to(ROOT)} rewritten; review `git diff` and run the tests again")
         if not path.exists():
-            pytest.fail(f"golden {path.relative_to(ROOT)} is missing; create it with `python -m pytest --update-goldens`")
+            pytest.fail(f"golden {path.relative_to(ROOT)} is missing; "
+                        "create it with `python -m pytest --update-goldens`")
         expected = pd.read_csv(path)
         actual = pd.read_csv(pd.io.common.StringIO(frame.to_csv(index=False, float_format="%.12g")))
         assert list(actual.columns) == list(expected.columns), f"{name}: columns differ"
@@ -77,7 +78,8 @@ class Golden:
         assert not unknown, f"tolerances name unknown columns {unknown}"
         for col in expected.columns:
             e, a = expected[col], actual[col]
-            assert (e.isna() == a.isna()).all(), f"{name}.{col}: empty cells differ at rows {list(np.flatnonzero(e.isna() != a.isna()))[:5]}"
+            assert (e.isna() == a.isna()).all(), (f"{name}.{col}: empty cells differ at rows "
+                                                  f"{list(np.flatnonzero(e.isna() != a.isna()))[:5]}")
             e, a = e[~e.isna()], a[~a.isna()]
             if pd.api.types.is_numeric_dtype(e) and pd.api.types.is_numeric_dtype(a):
                 rtol, atol = tolerances.get(col, default)

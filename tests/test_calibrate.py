@@ -144,7 +144,8 @@ def test_on_exact_physics_eq6_absorbs_its_wall_error_in_the_gain(monkeypatch, tm
     # ... and the file keeps the table's grid: applied without it, it is another parameter set.
     write_calibration(cal, tmp_path / "cal.yaml")
     model = electroloc.load_sensor("two-spheres-exact")
-    with pytest.raises(ScenarioError, match=r"made with solver_tolerance = 1e-06, this observer has 1e-08: it belongs to another parameter set"):
+    with pytest.raises(ScenarioError, match=r"made with solver_tolerance = 1e-06, this observer has 1e-08: "
+                                            r"it belongs to another parameter set"):
         apply_calibration(tmp_path / "cal.yaml", "two-spheres-exact", model, PHYS | {"wall_reflection": 1.0}, {},
                           "observers[0].calibration", "cfg.yaml")
     params, response = apply_calibration(tmp_path / "cal.yaml", "two-spheres-exact", model,

@@ -117,7 +117,8 @@ def test_rmse_wraps_alpha_and_counts_only_live_runs():
     d = np.array([1.3, 0.9, 50.0])
     alpha = np.array([-math.pi + 0.1, math.pi - 0.2, 0.0])  # errors +0.2 (across pi), -0.1; run 2 diverged
     one = np.ones(3)
-    acc(0, State(d, alpha, one, 0 * one, one, np.array([1.0, 3.0, 1e9])), np.ones(3, bool), np.array([False, False, True]))
+    acc(0, State(d, alpha, one, 0 * one, one, np.array([1.0, 3.0, 1e9])), np.ones(3, bool),
+        np.array([False, False, True]))
     s = acc.summary()
     assert s.runs[0] == 2
     assert s.rmse_d[0] == pytest.approx(math.sqrt((0.3**2 + 0.1**2) / 2), rel=1e-12)

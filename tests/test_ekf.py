@@ -200,7 +200,8 @@ def test_textbook_ekf_also_ends_ofk1_at_the_mirror_from_plus_point_one(diagonal)
             x[1] = wrap_angle(x[1])
             IKH = np.eye(2) - K @ H
             P = IKH @ P @ IKH.T + K @ problem.R @ K.T
-        ours = run_filter(EKF(problem), y[k0:], np.array(spec.initial_estimates[init])[None], spec.matrix("P0"), np.array([0]))
+        ours = run_filter(EKF(problem), y[k0:], np.array(spec.initial_estimates[init])[None], spec.matrix("P0"),
+                          np.array([0]))
         assert abs(wrap_angle(x[1] - expected)) < sc.convergence.tol_alpha
         np.testing.assert_allclose(ours.x[-1, 0], x, rtol=1e-6, atol=1e-9)
 
@@ -228,12 +229,14 @@ def test_wrap_angle():
     expected = np.array([math.pi, math.pi, -math.pi / 2, math.pi / 2, 0.5, 7.0 - 2 * math.pi, -7.0 + 2 * math.pi])
     np.testing.assert_allclose(wrap_angle(values), expected, rtol=0, atol=1e-15)
     assert [wrap_angle(float(v)) for v in values] == pytest.approx(list(expected), abs=1e-15)
-    assert np.all((wrap_angle(np.linspace(-20, 20, 1001)) > -math.pi) & (wrap_angle(np.linspace(-20, 20, 1001)) <= math.pi))
+    assert np.all((wrap_angle(np.linspace(-20, 20, 1001)) > -math.pi)
+                  & (wrap_angle(np.linspace(-20, 20, 1001)) <= math.pi))
     # Inside values come back bit for bit; -0.0 becomes 0.0; 3 pi and -3 pi go to pi.
     inside = np.array([-3.0, -1e-300, 1.2345678901234567, 3.0])
     assert np.array_equal(wrap_angle(inside), inside) and all(wrap_angle(float(v)) == v for v in inside)
     assert math.copysign(1.0, wrap_angle(-0.0)) == 1.0 and math.copysign(1.0, float(wrap_angle(np.array(-0.0)))) == 1.0
-    assert wrap_angle(3 * math.pi) == pytest.approx(math.pi, abs=1e-15) and wrap_angle(-3 * math.pi) == pytest.approx(math.pi, abs=1e-15)
+    assert (wrap_angle(3 * math.pi) == pytest.approx(math.pi, abs=1e-15)
+            and wrap_angle(-3 * math.pi) == pytest.approx(math.pi, abs=1e-15))
 
 
 def test_state_and_angular_innovation_are_wrapped():
@@ -338,7 +341,8 @@ def test_a_missing_measurement_is_predicted_through_not_flagged(diagonal):
     # At 900 run 0 is the prediction from 899 without an update, so it differs from run 1 there...
     manual = ekf.predict(FilterState(*(float(v) for v in (res.x[899, 0, 0], res.x[899, 0, 1], res.P[899, 0, 0, 0],
                                                            res.P[899, 0, 0, 1], res.P[899, 0, 1, 1]))), 899)
-    assert res.x[900, 0, 0] == pytest.approx(manual.d, rel=1e-12) and res.P[900, 0, 0, 0] == pytest.approx(manual.P_dd, rel=1e-12)
+    assert (res.x[900, 0, 0] == pytest.approx(manual.d, rel=1e-12)
+            and res.P[900, 0, 0, 0] == pytest.approx(manual.P_dd, rel=1e-12))
     assert res.P[900, 0, 0, 0] > res.P[900, 1, 0, 0]  # no information came in
     np.testing.assert_array_equal(res.x[:900, 0], res.x[:900, 1])
 

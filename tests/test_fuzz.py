@@ -289,7 +289,10 @@ def run_command(kind: str, path: Path, folder: Path, extra: list[str] | None = N
 @fuzz_settings(40)
 @given(data=mutated(scenarios()), kind=st.sampled_from(COMMANDS))
 def test_commands_on_generated_scenarios(tmp_path_factory, data, kind):
-    """Every command, on generated (and often broken) scenarios: exit 0 with complete outputs, or one line and exit 2."""
+    """Every command, on generated (and often broken) scenarios.
+
+    Exit 0 with complete outputs, or one line and exit 2.
+    """
     folder = tmp_path_factory.mktemp("fuzz")
     path = scenario_file(folder, data)
     result, out = run_command(kind, path, folder)
@@ -314,7 +317,8 @@ def test_observers_on_valid_generated_scenarios(tmp_path_factory, data, kind):
 YAML_PIECES = st.sampled_from([
     "name: fuzz\n", "duration: 0.2\n", "dt: 0.01\n", "state: {d: 2.0, alpha: 0.1}\n", "a: &a [x, x, x]\n",
     "b: &b [*a, *a, *a]\n", "c: [*b, *b, *b]\n", "observers:\n  - name: O\n    sensor: two-spheres\n"
-    "    initial_estimates: [[2.5, 0.1]]\n", "dt: 010\n", "duration: 1:30\n", "seed: 0x1f\n", "x: !!python/object:os.system\n",
+    "    initial_estimates: [[2.5, 0.1]]\n", "dt: 010\n", "duration: 1:30\n", "seed: 0x1f\n",
+    "x: !!python/object:os.system\n",
     "[" * 50 + "]" * 50 + "\n", "{" * 30 + "\n", "dt: 1.0e-320\n", "duration: " + "9" * 40 + "\n", "\t\n",
     "name: &n [*n]\n", "? [a, b]\n: c\n", "name: 'm\\n'\n", "- 1\n", "dt: .inf\n", "dt: .nan\n", "'\x00'\n",
     "noise: {I: 0.0}\n", "inputs: {file: ../outside.csv}\n", "inputs: {file: /etc/passwd}\n", "dt: 0.01\n",

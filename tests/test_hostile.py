@@ -170,7 +170,8 @@ def test_a_billion_laughs_is_refused_quickly_without_printing_the_value(tmp_path
     assert time.perf_counter() - t0 < 10 and "lol" not in line
     # The same list where a string is expected, below the alias limit: described, not printed.
     small = "description: &a [" + ",".join(["lolololololol"] * 300) + "]\nname: *a\nduration: 1.0\ndt: 0.01\n"
-    line = refused(run("simulate", write(tmp_path, small, "t.yaml"), "--out", out), "name: must be a string, got a list", out=out)
+    line = refused(run("simulate", write(tmp_path, small, "t.yaml"), "--out", out),
+                   "name: must be a string, got a list", out=out)
     assert "lolol" not in line
 
 
@@ -214,7 +215,10 @@ def test_hostile_values_give_one_line(tmp_path, case):
 
 
 def test_a_ukf_alpha_inside_its_documented_range_runs(tmp_path):
-    """The documented lower end, 1e-4, and the value the literature suggests, 1e-3: exit 0, runs flagged if they diverge."""
+    """The documented lower end, 1e-4, and the value the literature suggests, 1e-3.
+
+    Exit 0, runs flagged if they diverge.
+    """
     ukf = {**shipped()["observers"][1], "name": "U", "filter": "ukf"}
     observers = [{**ukf, "name": f"U{i}", "options": {"alpha": a}} for i, a in enumerate((1e-4, 1e-3, "1e-3"))]
     path = write(tmp_path, short(observers=observers))
@@ -262,7 +266,8 @@ def test_an_unsearchable_out_parent_is_one_line_for_every_command(tmp_path):
     try:
         for command in ("observe", "observability"):
             proc = subprocess.run(
-                [sys.executable, "-m", "electroloc.cli", command, str(SCENARIOS / "perpendicular.yaml"), "--out", str(out)],
+                [sys.executable, "-m", "electroloc.cli", command, str(SCENARIOS / "perpendicular.yaml"),
+                 "--out", str(out)],
                 capture_output=True, text=True, timeout=120, cwd=tmp_path,
                 env={**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)},
                 preexec_fn=_without_root_overrides if os.geteuid() == 0 else None)
@@ -337,7 +342,8 @@ def test_inputs_files_outside_the_scenarios_folder_are_refused(tmp_path):
     folder = tmp_path / "scenario"
     folder.mkdir()
     out = tmp_path / "out"
-    for name, fragment in ((str(secret), "is an absolute path"), ("../secret.csv", "lies outside the scenario's folder"),
+    for name, fragment in ((str(secret), "is an absolute path"),
+                           ("../secret.csv", "lies outside the scenario's folder"),
                            ("/etc/passwd", "is an absolute path")):
         path = _inputs(folder, {}, name)
         line = refused(run("simulate", path, "--out", out), "inputs.file", fragment, out=out)

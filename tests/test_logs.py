@@ -57,7 +57,8 @@ def test_a_simulated_log_reads_back_as_written(tmp_path):
 
 def test_a_parquet_log_reads_back_as_written(tmp_path):
     pytest.importorskip("pyarrow")
-    sim = electroloc.simulate(electroloc.load_scenario(Path(__file__).parent.parent / "scenarios" / "perpendicular.yaml"))
+    sim = electroloc.simulate(
+        electroloc.load_scenario(Path(__file__).parent.parent / "scenarios" / "perpendicular.yaml"))
     log = sim.log("two-spheres")
     path = write_log(log, tmp_path / "log", "parquet")
     back = read_log(path, "two-spheres", ("I",))
@@ -87,7 +88,8 @@ BAD = {
     "decreasing-time": ("t,V,psi_dot,I\n0,1,0,0.0033\n0.02,1,0,0.0033\n0.01,1,0,0.0033\n",
                         r"line 4, column t: goes back in time \(t = 0.01 s after 0.02 s\)"),
     "missing-channel": ("t,V,psi_dot\n0,1,0\n0.01,1,0\n", "column I: missing"),
-    "misspelt-channel": ("t,V,psi_dot,i\n0,1,0,0.0033\n0.01,1,0,0.0033\n", "column i: is not a column of a 'two-spheres' log"),
+    "misspelt-channel": ("t,V,psi_dot,i\n0,1,0,0.0033\n0.01,1,0,0.0033\n",
+                         "column i: is not a column of a 'two-spheres' log"),
     "d-without-alpha": ("t,V,psi_dot,I,d\n0,1,0,0.0033,2\n0.01,1,0,0.0033,2\n",
                         "column alpha: missing: the truth columns d and alpha go together"),
     "empty-speed": ("t,V,psi_dot,I\n0,1,0,0.0033\n0.01,,0,0.0033\n", "line 3, column V: is empty or NaN"),

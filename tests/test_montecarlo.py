@@ -172,6 +172,7 @@ def test_out_of_memory_is_one_line(tmp_path, monkeypatch):
         raise MemoryError
 
     monkeypatch.setattr(mc, "monte_carlo", boom)
-    res = CliRunner().invoke(main, ["observe", str(SCENARIOS / "perpendicular.yaml"), "--runs", "2", "--out", str(tmp_path / "o")])
+    res = CliRunner().invoke(main, ["observe", str(SCENARIOS / "perpendicular.yaml"), "--runs", "2",
+                                    "--out", str(tmp_path / "o")])
     assert res.exit_code == 2 and res.stderr.strip().splitlines()[-1].startswith("electroloc: error: out of memory")
     assert not (tmp_path / "o").exists()

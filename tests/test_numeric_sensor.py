@@ -259,7 +259,8 @@ def test_the_point_charge_plugin_matches_the_solver_far_from_the_wall():
     for gap in (8.0, 16.0):
         for alpha in (0.0, 0.7):
             d = R * (1 + gap) + 0.5 * L * abs(math.cos(alpha))
-            exact = dipole_currents_converged(d, alpha, tolerance=1e-10, max_degree=64, **PHYS, wall_reflection=1.0).I - free_exact
+            exact = dipole_currents_converged(d, alpha, tolerance=1e-10, max_degree=64, **PHYS,
+                                              wall_reflection=1.0).I - free_exact
             wall = float(model.measure(d, alpha, PHYS)[0]) - free
             assert abs(wall / exact - 1) < 2e-3, (gap, alpha)
 

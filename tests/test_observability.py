@@ -382,7 +382,8 @@ def _direct_fim(H, transition, sigma, n, starts):
     """The windowed FIM entries summed term by term, each window from its own origin (no cumulative sums)."""
     idx = starts[:, None] + np.arange(n + 1)
     hd, ha = H[idx, :, 0] / sigma, H[idx, :, 1] / sigma  # (k, n+1, m)
-    shift = np.concatenate([np.zeros((len(starts), 1)), np.cumsum(transition[starts[:, None] + np.arange(n)], axis=1)], axis=1)
+    shift = np.concatenate([np.zeros((len(starts), 1)), np.cumsum(transition[starts[:, None] + np.arange(n)], axis=1)],
+                           axis=1)
     ja = hd * shift[..., None] + ha
     return np.stack([np.sum(hd * hd, (1, 2)), np.sum(hd * ja, (1, 2)), np.sum(ja * ja, (1, 2))], axis=1)
 
@@ -570,8 +571,8 @@ def test_golden_indistinguishable(results, golden, name):
 
 def test_golden_summary(results, golden):
     summary = pd.concat([results[n].summary() for n in PAPER_SCENARIOS], ignore_index=True)
-    golden.check(summary, "observability/summary", {c: OBS_TOL["crb_d"] for c in
-                                                     ("crb_d_median", "crb_d_worst", "crb_alpha_median", "crb_alpha_worst")})
+    golden.check(summary, "observability/summary",
+                 {c: OBS_TOL["crb_d"] for c in ("crb_d_median", "crb_d_worst", "crb_alpha_median", "crb_alpha_worst")})
 
 
 # ------------------------------------------------------------------ CLI, errors
@@ -591,10 +592,12 @@ def test_cli_writes_every_file(tmp_path):
     assert "observability perpendicular Ofk1: rank 1..1, 1 symmetry" in res.output
     table = pd.read_csv(out / "perpendicular" / "observability.csv")
     assert list(table.columns[:7]) == ["t", "observer", "rank", "tol", "sigma_min", "sigma_max", "cond"]
-    assert {"weak_d", "weak_alpha", "fim_eig_min", "fim_eig_max", "crb_d", "crb_alpha", "rank_exact"} <= set(table.columns)
+    assert ({"weak_d", "weak_alpha", "fim_eig_min", "fim_eig_max", "crb_d", "crb_alpha", "rank_exact"}
+            <= set(table.columns))
     assert len(table) == 2 * 341
     pairs = pd.read_csv(out / "perpendicular" / "indistinguishable.csv")
-    assert list(pairs.columns[:9]) == ["observer", "t_start", "t_end", "d1", "alpha1", "d2", "alpha2", "output_gap", "kind"]
+    assert list(pairs.columns[:9]) == ["observer", "t_start", "t_end", "d1", "alpha1", "d2", "alpha2", "output_gap",
+                                       "kind"]
     assert set(pairs["kind"]) <= {"symmetry", "search"} and "symmetry" in set(pairs["kind"])
     summary = pd.read_csv(out / "observability_summary.csv")
     assert summary[["test", "observer", "rank_min", "rank_max", "share_full_rank"]].to_dict("records") == [
@@ -613,7 +616,8 @@ def test_cli_writes_every_file(tmp_path):
 
 def test_cli_order_two_keeps_the_mirror_rank_drop(tmp_path):
     out = tmp_path / "out"
-    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out), "--order", "2"])
+    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out),
+                                    "--order", "2"])
     assert res.exit_code == 0, res.output
     table = pd.read_csv(out / "perpendicular" / "observability.csv")
     # The mirror symmetry holds at every order, so no Lie derivative restores the rank.
@@ -624,7 +628,8 @@ def test_cli_order_two_keeps_the_mirror_rank_drop(tmp_path):
 
 def test_cli_rejects_order_below_one(tmp_path):
     out = tmp_path / "out"
-    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out), "--order", "0"])
+    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out),
+                                    "--order", "0"])
     assert res.exit_code == 2
     # A command-line value is reported as the option, not as a file's key.
     assert "Invalid value for '--order': 0 is not in the range x>=1" in res.output
@@ -670,7 +675,8 @@ def test_cli_sensor_without_alpha_fails_cleanly_and_writes_nothing(tmp_path, fla
     path = _write(tmp_path, "flat", text.replace("name: perpendicular", "name: flat"))
     out = tmp_path / "out"
     # The good scenario first: its analysis completes, yet nothing may be published.
-    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), str(path), "--out", str(out)])
+    res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), str(path),
+                                    "--out", str(out)])
     assert res.exit_code == 2
     assert res.output.strip().splitlines()[-1] == (
         "electroloc: error: sensor 'flat': no channel depends on alpha, so the wall's angle is invisible "
@@ -683,8 +689,10 @@ def test_cli_sensor_without_alpha_fails_cleanly_and_writes_nothing(tmp_path, fla
 def test_a_far_wall_is_full_rank_but_not_practically_observable(tmp_path):
     # 150 m from the wall: the rank is 2 throughout, yet the data of a window
     # cannot place the wall to within kilometres.
-    text = (BASE.replace("duration: 3.4 ", "duration: 2.0 ").replace("state: {d: 4.0, alpha: 0.0}", "state: {d: 150.0, alpha: 0.5}")
-            .replace("pose: {x: 0.0, y: 4.0,", "pose: {x: 0.0, y: 150.0,").replace("[[2.5, 0.0], [2.5, 0.1]]", "[[140.0, 0.4]]"))
+    text = (BASE.replace("duration: 3.4 ", "duration: 2.0 ")
+            .replace("state: {d: 4.0, alpha: 0.0}", "state: {d: 150.0, alpha: 0.5}")
+            .replace("pose: {x: 0.0, y: 4.0,", "pose: {x: 0.0, y: 150.0,")
+            .replace("[[2.5, 0.0], [2.5, 0.1]]", "[[140.0, 0.4]]"))
     result = analyse(load_scenario(_write(tmp_path, "far", text)))
     for row in result.summary().to_dict("records"):
         assert row["rank_min"] == 2 and row["share_full_rank"] == 1.0

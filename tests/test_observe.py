@@ -171,7 +171,8 @@ def _set(key, value, observer=0):
 @pytest.mark.parametrize("edit,needle", [
     (_set("filter", "kalman"), "observers[0].filter: unknown filter 'kalman'; installed: ekf"),
     (_set("sensor", "three-cubes"), "observers[0].sensor: unknown sensor 'three-cubes'"),
-    (_set("initial_estimates", [[2.5, 0.1], [0.3, 0.0]]), "observers[0].initial_estimates[1]: [0.3, 0] is outside the domain"),
+    (_set("initial_estimates", [[2.5, 0.1], [0.3, 0.0]]),
+     "observers[0].initial_estimates[1]: [0.3, 0] is outside the domain"),
     (_set("P0", [[1.0, 0.5], [0.2, 1.0]]), "observers[0].P0: must be symmetric"),
     (_set("P0", [[1.0, 2.0], [2.0, 1.0]]), "observers[0].P0: must be positive definite"),
     (_set("P0", [1.0, 1.0, 1.0]), "observers[0].P0: diagonal must have 2 entries, got 3"),
@@ -229,7 +230,8 @@ def test_observe_refuses_a_scenario_with_nothing_to_observe(tmp_path):
     out = tmp_path / "out"
     res = CliRunner().invoke(main, ["observe", str(path), "--out", str(out)])
     assert res.exit_code == 2
-    assert res.stderr.strip() == f"electroloc: error: {path}: observers: declares no observer, so there is nothing to observe"
+    assert res.stderr.strip() == (f"electroloc: error: {path}: observers: declares no observer, "
+                                  "so there is nothing to observe")
     assert not out.exists()
 
 
@@ -241,10 +243,11 @@ def test_observe_refuses_when_an_observer_filter_leaves_a_scenario_empty(tmp_pat
     path = tmp_path / "only2.yaml"
     path.write_text(yaml.safe_dump(data))
     out = tmp_path / "out"
-    res = CliRunner().invoke(main, ["observe", str(SCENARIOS / "perpendicular.yaml"), str(path), "--out", str(out), "--observer", "Ofk1"])
+    res = CliRunner().invoke(main, ["observe", str(SCENARIOS / "perpendicular.yaml"), str(path), "--out", str(out),
+                                    "--observer", "Ofk1"])
     assert res.exit_code == 2
-    assert res.stderr.strip() == (f"electroloc: error: {path}: observers: declares none of the observers asked for (Ofk1); "
-                                  "it declares Ofk2")
+    assert res.stderr.strip() == (f"electroloc: error: {path}: observers: "
+                                  "declares none of the observers asked for (Ofk1); it declares Ofk2")
     assert not out.exists()
 
 
@@ -261,7 +264,8 @@ def test_estimates_compare_wrapped_angles_when_the_robot_circles(tmp_path):
     tab = estimates_table(obs)
     assert obs.simulation.trajectory.alpha.max() > 9.0  # unwrapped in the trajectory
     assert tab.alpha.max() <= math.pi and tab.alpha.min() > -math.pi
-    np.testing.assert_allclose(np.cos(tab.alpha[(tab.observer == "Ofk1") & (tab["init"] == 0)]), np.cos(obs.simulation.trajectory.alpha))
+    np.testing.assert_allclose(np.cos(tab.alpha[(tab.observer == "Ofk1") & (tab["init"] == 0)]),
+                               np.cos(obs.simulation.trajectory.alpha))
     fig = plotting.estimates_figure(obs)
     truth = fig.axes[1].get_lines()[0].get_ydata()
     assert np.nanmax(np.abs(truth)) <= math.pi and np.isnan(truth).sum() >= 1  # broken where it wraps

@@ -32,7 +32,8 @@ def test_parent_that_is_a_file_is_refused_before_simulating(tmp_path):
     (tmp_path / "afile").write_text("")
     res = _run(["simulate", PERPENDICULAR, "--out", str(tmp_path / "afile" / "sub")])
     assert res.exit_code == 2
-    assert res.stderr.strip() == f"electroloc: error: {tmp_path / 'afile' / 'sub'}: cannot be created: {tmp_path / 'afile'} is not a folder"
+    assert res.stderr.strip() == (f"electroloc: error: {tmp_path / 'afile' / 'sub'}: cannot be created: "
+                                  f"{tmp_path / 'afile'} is not a folder")
     assert "simulated" not in res.stderr  # refused before any work
 
 

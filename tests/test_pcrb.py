@@ -37,7 +37,8 @@ def test_pcrb_equals_kalman_covariance_on_a_linear_gaussian_problem(Q, V, psi_do
 
     F = np.tile(np.eye(2), (T - 1, 1, 1))
     F[:, 0, 1] = _rk4_slope(alpha[:-1], V, psi_dot, DT)
-    _, P_kf = _linear.kalman(np.zeros((T, 2)), [3.0, 0.2], P0, Q, R, _linear.LinearSensor.H, DT, psi_dot, F=F, start=start)
+    _, P_kf = _linear.kalman(np.zeros((T, 2)), [3.0, 0.2], P0, Q, R, _linear.LinearSensor.H, DT, psi_dot, F=F,
+                             start=start)
     assert np.all(np.isnan(bound.P[:start]))
     np.testing.assert_allclose(bound.P[start:], P_kf[start:], rtol=1e-10, atol=1e-14)
     np.testing.assert_allclose(bound.sqrt_d[start:], np.sqrt(P_kf[start:, 0, 0]), rtol=1e-10)

@@ -315,7 +315,8 @@ def test_output_shapes_broadcast_and_values_match_pointwise(name, m, d, alpha, s
     for index in np.ndindex(shape):
         np.testing.assert_allclose(values[index][0], exact_current(dd[index], aa[index]), rtol=4e-3)
         # Vectorised and scalar numpy may round differently in the last bit.
-        np.testing.assert_allclose(values[index], model.measure(float(dd[index]), float(aa[index]), params()), rtol=1e-14)
+        np.testing.assert_allclose(values[index], model.measure(float(dd[index]), float(aa[index]), params()),
+                                   rtol=1e-14)
         np.testing.assert_allclose(jac[index], model.jacobian(float(dd[index]), float(aa[index]), params()), rtol=1e-13)
 
 

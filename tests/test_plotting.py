@@ -271,7 +271,8 @@ def test_observability_draws_proved_symmetries_apart_from_search_pairs(analyses)
     result = analyses["slalom"]
     fig = plotting.observability_figure(result)
     ax_p, ax_r, ax_cd, ax_ca, ax_s = fig.axes
-    assert [t.get_text() for t in ax_p.get_yticklabels()] == ["Ofk1 proved", "Ofk1 search", "Ofk2 proved", "Ofk2 search"]
+    assert [t.get_text() for t in ax_p.get_yticklabels()] == ["Ofk1 proved", "Ofk1 search", "Ofk2 proved",
+                                                              "Ofk2 search"]
     rows = {}
     for c in ax_p.collections:
         y = float(np.mean(c.get_paths()[0].vertices[:, 1]))
@@ -485,6 +486,7 @@ def test_figures_of_a_wall_never_detected(tmp_path):
         "Ofk1 [2.5, 0]: never detected", "Ofk1 [2.5, 0.1]: never detected",
         "Ofk2 [2.5, 0]: never detected", "Ofk2 [2.5, 0.1]: never detected"]
     rmse = plotting.rmse_figure(mc.monte_carlo(sim, 2))
-    assert rmse.axes[0].get_yscale() == "linear" and "no live run: the wall was never detected" in _text_of(rmse.axes[0])
+    assert (rmse.axes[0].get_yscale() == "linear"
+            and "no live run: the wall was never detected" in _text_of(rmse.axes[0]))
     for k, figure in enumerate((fig, walls, rmse)):
         assert plotting.save(figure, tmp_path / f"{k}.png").read_bytes()[:8] == PNG_MAGIC

@@ -156,7 +156,8 @@ def test_cli_sensors_lists_the_builtins(plugin_state):
     two_version = metadata.version("electroloc-two-spheres")
     four_version = metadata.version("electroloc-four-hemispheres")
     assert f"two-spheres  (electroloc-two-spheres {two_version})\n    kind: symbolic\n    channels: I\n" in out
-    assert f"four-hemispheres  (electroloc-four-hemispheres {four_version})\n    kind: symbolic\n    channels: I, dI_front, dI_rear\n" in out
+    assert (f"four-hemispheres  (electroloc-four-hemispheres {four_version})\n    kind: symbolic\n"
+            "    channels: I, dI_front, dI_rear\n") in out
     assert "2-spheres dipole: total current I (paper eq. 6)" in out
     assert "4-hemispheres dipole" in out
     assert "BROKEN" not in out
@@ -166,7 +167,8 @@ def test_cli_sensors_lists_the_builtins(plugin_state):
 def test_a_working_plugin_is_discovered_and_computes(plugin_state, tmp_path):
     plugin_state.syspath_prepend(str(tmp_path))
     eps = write_distribution(
-        tmp_path, "electroloc-test-ok", "2.0", {"head-only": "t_ok:HeadOnly"}, {"t_ok.py": WORKING.format(name="head-only", scale=3)}
+        tmp_path, "electroloc-test-ok", "2.0", {"head-only": "t_ok:HeadOnly"},
+        {"t_ok.py": WORKING.format(name="head-only", scale=3)}
     )
     assert isinstance(eps[0], metadata.EntryPoint)
     use_entry_points(plugin_state, eps)
@@ -197,7 +199,8 @@ def test_broken_plugins_warn_by_name_and_do_not_crash_the_host(mixed):
     assert found["not-a-model"].error.startswith("TypeError: <function helper")
     assert electroloc.sensor_names() == ["head-only"]
     # The working plugin still computes.
-    assert electroloc.load_sensor("head-only").measure(1.0, 0.0, PARAMS)[0] == pytest.approx(2 * math.pi * 5e-4, rel=1e-14)
+    assert (electroloc.load_sensor("head-only").measure(1.0, 0.0, PARAMS)[0]
+            == pytest.approx(2 * math.pi * 5e-4, rel=1e-14))
 
 
 @pytest.mark.parametrize(
@@ -256,15 +259,18 @@ def test_a_name_two_distributions_provide_is_ambiguous_until_the_user_chooses(pl
         "electroloc-dup-first", "1.0", "electroloc-dup-second", "2.0")
     result = CliRunner().invoke(main, ["sensors"])
     assert result.exit_code == 0
-    assert "dup@electroloc-dup-first  (electroloc-dup-first 1.0)\n    kind: symbolic\n    channels: I\n" in result.output
-    assert "dup@electroloc-dup-second  (electroloc-dup-second 2.0)\n    kind: symbolic\n    channels: I\n" in result.output
+    assert ("dup@electroloc-dup-first  (electroloc-dup-first 1.0)\n    kind: symbolic\n"
+            "    channels: I\n") in result.output
+    assert ("dup@electroloc-dup-second  (electroloc-dup-second 2.0)\n    kind: symbolic\n"
+            "    channels: I\n") in result.output
     assert "    BROKEN: ambiguous: provided by electroloc-dup-first, electroloc-dup-second" in result.output
 
 
 def test_the_same_distribution_seen_twice_is_not_a_clash(plugin_state, tmp_path):
     plugin_state.syspath_prepend(str(tmp_path))
     eps = write_distribution(
-        tmp_path, "electroloc-twice", "1.0", {"twice": "t_twice:HeadOnly"}, {"t_twice.py": WORKING.format(name="twice", scale=1)}
+        tmp_path, "electroloc-twice", "1.0", {"twice": "t_twice:HeadOnly"},
+        {"t_twice.py": WORKING.format(name="twice", scale=1)}
     )
     use_entry_points(plugin_state, eps + eps)
     with warnings.catch_warnings():
@@ -279,7 +285,8 @@ def test_refresh_forgets_the_cache(plugin_state, tmp_path):
     # Installed while the process runs: invisible until refresh().
     plugin_state.syspath_prepend(str(tmp_path))
     write_distribution(
-        tmp_path, "electroloc-late", "1.0", {"late": "t_late:HeadOnly"}, {"t_late.py": WORKING.format(name="late", scale=1)}
+        tmp_path, "electroloc-late", "1.0", {"late": "t_late:HeadOnly"},
+        {"t_late.py": WORKING.format(name="late", scale=1)}
     )
     assert set(electroloc.sensor_names()) == before
     plugins.refresh()

@@ -384,7 +384,8 @@ def test_an_unsearchable_parent_is_one_line(tmp_path):
     locked = tmp_path / "locked"
     locked.mkdir()
     out = locked / "results"
-    args = [sys.executable, "-m", "electroloc.cli", "simulate", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out)]
+    args = [sys.executable, "-m", "electroloc.cli", "simulate", str(SCENARIOS / "perpendicular.yaml"),
+            "--out", str(out)]
     env = {**os.environ, "MPLBACKEND": "Agg",
            "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
     os.chmod(locked, 0o600)  # readable, not searchable

@@ -24,7 +24,8 @@ def pick(frame, **where):
     rows = frame
     for key, value in where.items():
         key = key.replace("__", ".")
-        rows = rows[(rows[key] - value).abs() <= 1e-9 * abs(value)] if isinstance(value, float) else rows[rows[key] == value]
+        rows = (rows[(rows[key] - value).abs() <= 1e-9 * abs(value)] if isinstance(value, float)
+                else rows[rows[key] == value])
     assert len(rows) == 1, where
     return rows.iloc[0]
 
@@ -65,10 +66,12 @@ def test_where_ofk2_breaks():
 def test_false_detections():
     ofk2 = NT[NT.observer == "Ofk2"]
     assert ofk2[ofk2.noise <= 1.0000001e-7].share_false_detection.max() == 0
-    assert f"at 3.16e-7 A, {pct(nt(3.1622776601683795e-07, 4e-4, 'Ofk2', 0.1).share_false_detection)} at threshold 4e-4" in TEXT
+    assert (f"at 3.16e-7 A, {pct(nt(3.1622776601683795e-07, 4e-4, 'Ofk2', 0.1).share_false_detection)} "
+            "at threshold 4e-4") in TEXT
     row = {t: nt(1e-6, t, "Ofk2", 0.1) for t in (4e-4, 8e-4, 1.6e-3, 3.2e-3)}
     assert row[4e-4].share_false_detection == 1 and row[8e-4].share_false_detection == 1
-    assert f"median detection {row[4e-4].detection_time_median:.2f} s and {row[8e-4].detection_time_median:.2f} s" in TEXT
+    assert (f"median detection {row[4e-4].detection_time_median:.2f} s "
+            f"and {row[8e-4].detection_time_median:.2f} s") in TEXT
     assert f"{pct(row[1.6e-3].share_false_detection)} at 1.6e-3 and none at 3.2e-3" in TEXT
     assert row[3.2e-3].share_false_detection == 0
     first = nt(1e-6, 2e-4, "Ofk2", 0.1)
@@ -95,7 +98,8 @@ def test_spacing():
     assert min(sn(0.75, n, "Ofk2", -0.1).share_true for n in (1e-9, 3.1622776601683795e-09, 1e-8)) >= 0.997
     assert all(sn(0.5, n, "Ofk2", a).share_true == 0 for n in (1e-9, 3.1622776601683795e-09, 1e-8) for a in (0.1, -0.1))
     worst = SN[(SN.noise == 1e-6) & (SN.observer == "Ofk2")]
-    assert f"({pct(worst.share_true.min())[:-2]}-{pct(worst.share_true.max())}) with {pct(worst.share_false_detection.min())} false" in TEXT
+    assert (f"({pct(worst.share_true.min())[:-2]}-{pct(worst.share_true.max())}) "
+            f"with {pct(worst.share_false_detection.min())} false") in TEXT
 
 
 @pytest.mark.parametrize("name", ["diagonal-noise-threshold", "diagonal-spacing-noise"])
@@ -113,4 +117,5 @@ def test_wall_signal_at_the_first_sample():
     free = float(np.asarray(m.free_values)[0])
     rel = abs(m.clean[0, 0] - free) / abs(free)
     assert 0.5 * 2e-4 < rel < 2e-4
-    assert f"wall's own signal there, {rel:.2e}".replace("e-04", "e-4") + " of the free current, is over half the threshold" in TEXT
+    assert (f"wall's own signal there, {rel:.2e}".replace("e-04", "e-4")
+            + " of the free current, is over half the threshold") in TEXT

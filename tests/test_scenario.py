@@ -115,7 +115,8 @@ def deleter(path: str) -> Callable[[dict], None]:
 # (id, change, key path in the message, fragments the message must contain)
 CASES = [
     # misspelt keys: refused with a suggestion
-    ("typo-top", renamer("duration", "durationn"), "durationn", ["unknown key 'durationn'", "did you mean 'duration'?"]),
+    ("typo-top", renamer("duration", "durationn"), "durationn",
+     ["unknown key 'durationn'", "did you mean 'duration'?"]),
     ("typo-state", renamer("state.alpha", "alpah"), "state.alpah", ["did you mean 'alpha'?"]),
     ("typo-pose", renamer("pose.psi", "pis"), "pose.pis", ["did you mean 'psi'?"]),
     ("typo-inputs", renamer("inputs.psi_dot", "psi_dto"), "inputs.psi_dto", ["did you mean 'psi_dot'?"]),
@@ -177,18 +178,23 @@ CASES = [
      ["unknown sensor 'three-spheres'", "installed: " + ", ".join(sorted(sensor_names()))]),
     ("unknown-extra-sensor", setter("sensors", ["six-spheres"]), "sensors[0]", ["unknown sensor 'six-spheres'"]),
     ("sensor-number", setter("observers.0.sensor", 2), "observers[0].sensor", ["must be a sensor name"]),
-    ("unknown-filter", setter("observers.0.filter", "particle"), "observers[0].filter", ["unknown filter 'particle'", "installed: ekf"]),
+    ("unknown-filter", setter("observers.0.filter", "particle"), "observers[0].filter",
+     ["unknown filter 'particle'", "installed: ekf"]),
     ("duplicate-observer", setter("observers.1.name", "Ofk1"), "observers[1].name", ["duplicate observer name 'Ofk1'"]),
     # covariances
-    ("P0-wrong-size", setter("observers.0.P0", [1.0, 1.0, 1.0]), "observers[0].P0", ["diagonal must have 2 entries, got 3"]),
+    ("P0-wrong-size", setter("observers.0.P0", [1.0, 1.0, 1.0]), "observers[0].P0",
+     ["diagonal must have 2 entries, got 3"]),
     ("P0-wrong-rows", setter("observers.0.P0", [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]), "observers[0].P0", ["must be 2x2"]),
     ("P0-non-symmetric", setter("observers.0.P0", [[1.0, 0.5], [0.0, 1.0]]), "observers[0].P0", ["must be symmetric"]),
     ("P0-not-pd", setter("observers.0.P0", [[1.0, 2.0], [2.0, 1.0]]), "observers[0].P0", ["must be positive definite"]),
     ("P0-zero", setter("observers.0.P0", [0.0, 1.0]), "observers[0].P0", ["must be positive definite"]),
     ("Q-negative", setter("observers.1.Q", [-1e-4, 1e-4]), "observers[1].Q", ["must be positive definite"]),
-    ("sigma-detection-zero-noise", lambda d: (d["detection"].update(mode="sigma", threshold=5.0), d["noise"].update(I=0.0),
-                                                d["observers"][0].update(R=[1e-16]), d["observers"][1].update(R=[1e-16] * 3)), "detection.mode", ["needs a non-zero noise", "'I'"]),
-    ("Q-singular", setter("observers.0.Q", [0.0, 1e-4]), "observers[0].Q", ["must be positive definite", "smallest eigenvalue 0"]),
+    ("sigma-detection-zero-noise",
+     lambda d: (d["detection"].update(mode="sigma", threshold=5.0), d["noise"].update(I=0.0),
+                d["observers"][0].update(R=[1e-16]), d["observers"][1].update(R=[1e-16] * 3)),
+     "detection.mode", ["needs a non-zero noise", "'I'"]),
+    ("Q-singular", setter("observers.0.Q", [0.0, 1e-4]), "observers[0].Q",
+     ["must be positive definite", "smallest eigenvalue 0"]),
     ("Q-scalar", setter("observers.0.Q", 1e-4), "observers[0].Q", ["must be a 2x2 matrix"]),
     ("R-wrong-size", setter("observers.1.R", [1e-16]), "observers[1].R", ["diagonal must have 3 entries, got 1"]),
     ("R-not-pd", setter("observers.0.R", [[0.0]]), "observers[0].R", ["must be positive definite"]),
@@ -207,18 +213,21 @@ CASES = [
     ("estimate-nan", setter("observers.0.initial_estimates", [[2.5, float("nan")]]),
      "observers[0].initial_estimates[0][1]", ["must be finite"]),
     # inputs
-    ("table-not-increasing", setter("inputs.psi_dot", {"kind": "table", "t": [0.0, 1.0, 1.0], "value": [0.0, 0.1, 0.2]}),
+    ("table-not-increasing",
+     setter("inputs.psi_dot", {"kind": "table", "t": [0.0, 1.0, 1.0], "value": [0.0, 0.1, 0.2]}),
      "inputs.psi_dot.t", ["must be strictly increasing"]),
     ("table-lengths", setter("inputs.V", {"kind": "table", "t": [0.0, 1.0], "value": [1.0]}),
      "inputs.V.value", ["must have as many entries as 't' (2), got 1"]),
-    ("table-empty", setter("inputs.V", {"kind": "table", "t": [], "value": []}), "inputs.V.t", ["must be a non-empty list"]),
+    ("table-empty", setter("inputs.V", {"kind": "table", "t": [], "value": []}), "inputs.V.t",
+     ["must be a non-empty list"]),
     ("sine-negative-frequency", setter("inputs.psi_dot", {"kind": "sine", "amplitude": 0.1, "frequency": -0.2}),
      "inputs.psi_dot.frequency", ["must be >= 0 (Hz), got -0.2"]),
     ("sine-missing-amplitude", setter("inputs.psi_dot", {"kind": "sine", "frequency": 0.2}),
      "inputs.psi_dot.amplitude", ["missing required key"]),
     ("sine-missing-frequency", setter("inputs.psi_dot", {"kind": "sine", "amplitude": 0.1}),
      "inputs.psi_dot.frequency", ["missing required key"]),
-    ("sine-negative-start", setter("inputs.psi_dot", {"kind": "sine", "amplitude": 0.1, "frequency": 0.2, "start": -1.0}),
+    ("sine-negative-start",
+     setter("inputs.psi_dot", {"kind": "sine", "amplitude": 0.1, "frequency": 0.2, "start": -1.0}),
      "inputs.psi_dot.start", ["must be >= 0 (s)"]),
     ("sine-typo", setter("inputs.psi_dot", {"kind": "sine", "amplitude": 0.1, "frequncy": 0.2}),
      "inputs.psi_dot.frequncy", ["did you mean 'frequency'?"]),
@@ -275,7 +284,8 @@ def test_duplicate_key_is_refused(tmp_path):
     first = text[: text.index("\ndt: 0.01")].count("\n") + 2
     assert_refused(tmp_path, path, "dt", f"duplicate key at line {first + 1} (first given at line {first})")
     nested = tmp_path / "nested.yaml"
-    nested.write_text(text.replace("state: {d: 4.0, alpha: 0.0}", "state: {d: 4.0, alpha: 0.0, d: 3.0}"), encoding="utf-8")
+    nested.write_text(text.replace("state: {d: 4.0, alpha: 0.0}", "state: {d: 4.0, alpha: 0.0, d: 3.0}"),
+                      encoding="utf-8")
     assert_refused(tmp_path, nested, "d", "duplicate key")
 
 
@@ -399,7 +409,8 @@ def test_table_input_is_piecewise_linear_and_held(tmp_path):
     table = {"kind": "table", "t": [0.5, 1.5, 2.0], "value": [1.0, 0.5, 0.8]}
     tr = simulated_inputs(tmp_path, {"V": table, "psi_dot": 0.0})
     t = tr["t"].to_numpy()
-    expected = np.where(t <= 0.5, 1.0, np.where(t <= 1.5, 1.0 - 0.5 * (t - 0.5), np.where(t <= 2.0, 0.5 + 0.6 * (t - 1.5), 0.8)))
+    expected = np.where(t <= 0.5, 1.0,
+                        np.where(t <= 1.5, 1.0 - 0.5 * (t - 0.5), np.where(t <= 2.0, 0.5 + 0.6 * (t - 1.5), 0.8)))
     np.testing.assert_allclose(tr["V"], expected, rtol=1e-12, atol=1e-12)
     assert tr.loc[tr["t"] == 1.0, "V"].item() == pytest.approx(0.75)
 
@@ -430,7 +441,8 @@ def test_load_scenario_defaults(tmp_path):
         del obs["P0"], obs["Q"]
     sc = load_scenario(write(tmp_path, data, "minimal.yaml"))
     assert sc.seed == 0
-    assert dict(sc.params) == {"conductivity": 0.01, "tension": 1.0, "radius": 0.05, "spacing": 1.0, "wall_reflection": 1.0}
+    assert dict(sc.params) == {"conductivity": 0.01, "tension": 1.0, "radius": 0.05, "spacing": 1.0,
+                               "wall_reflection": 1.0}
     assert sc.pose0 == (0.0, 0.0, 0.0)
     assert sc.noise == {"I": 1e-8, "dI_front": 1e-8, "dI_rear": 1e-8}
     assert (sc.detection.mode, sc.detection.threshold) == ("relative", 8e-4)

@@ -99,7 +99,8 @@ def test_an_odd_angle_count_is_one_line_naming_the_file_from_the_command(tmp_pat
 
 def test_a_configuration_has_no_world(tmp_path):
     path = tmp_path / "cfg.yaml"
-    path.write_text("name: c\nduration: 3\nobservers:\n  - {name: A, sensor: two-spheres, initial_estimates: [[2, 0]]}\n")
+    path.write_text("name: c\nduration: 3\nobservers:\n"
+                    "  - {name: A, sensor: two-spheres, initial_estimates: [[2, 0]]}\n")
     with pytest.raises(ScenarioError, match="unknown key 'duration'"):
         load_config(path)
     path.write_text("name: c\ntruth: {two-spheres: point-charge}\n"
@@ -118,7 +119,8 @@ def test_schema_prints_the_new_keys():
     assert {"free_value", "calibration", "input_noise"} <= set(observer)
     assert top["detection"]["properties"]["persistence"] == {
         "type": "integer", "minimum": 1, "maximum": 10000,
-        "description": "how many consecutive samples must be over the threshold; detection is at the last of them", "default": 1}
+        "description": "how many consecutive samples must be over the threshold; detection is at the last of them",
+        "default": 1}
     assert schema["additionalProperties"] is False
 
 

@@ -70,7 +70,8 @@ def exact(t, d0, alpha0, V, w):
     return d0 - V / w * (np.sin(alpha) - np.sin(alpha0)), alpha
 
 
-@pytest.mark.parametrize("d0,alpha0,V,w", [(4.0, 0.0, 1.0, 0.0), (3.0, 1.3, 0.7, 0.0), (5.0, 0.4, 1.0, 0.3), (6.0, -0.8, 1.2, -0.45)])
+@pytest.mark.parametrize("d0,alpha0,V,w", [(4.0, 0.0, 1.0, 0.0), (3.0, 1.3, 0.7, 0.0), (5.0, 0.4, 1.0, 0.3),
+                                           (6.0, -0.8, 1.2, -0.45)])
 def test_rk4_matches_closed_form_for_constant_inputs(d0, alpha0, V, w):
     t = np.arange(1001) * 0.01
     tr = integrate(constant_inputs(V, w), t, d0, alpha0)
@@ -318,7 +319,8 @@ def test_non_empty_out_needs_force(tmp_path):
     (out / "notes.txt").write_text("mine", encoding="utf-8")
     result = cli("simulate", SCENARIOS / "perpendicular.yaml", "--out", out)
     assert result.exit_code == 2
-    assert result.stderr.strip() == f"electroloc: error: {out}: folder exists and is not empty; pass --force to replace it"
+    assert result.stderr.strip() == (f"electroloc: error: {out}: folder exists and is not empty; "
+                                     "pass --force to replace it")
     assert [p.name for p in out.iterdir()] == ["notes.txt"]
     # --force replaces only a folder electroloc wrote: not this one.
     result = cli("simulate", SCENARIOS / "perpendicular.yaml", "--out", out, "--force")
@@ -388,7 +390,8 @@ def test_path_figure(paper_sims):
         for ln, k in zip(thick, (0, -1)):
             xs, ys = ln.get_xdata(), ln.get_ydata()
             assert math.hypot(xs[1] - xs[0], ys[1] - ys[0]) == pytest.approx(1.0)
-            assert (xs[1], ys[1]) == pytest.approx((tr.x[k] + 0.5 * math.cos(tr.psi[k]), tr.y[k] + 0.5 * math.sin(tr.psi[k])))
+            assert (xs[1], ys[1]) == pytest.approx((tr.x[k] + 0.5 * math.cos(tr.psi[k]),
+                                                    tr.y[k] + 0.5 * math.sin(tr.psi[k])))
         circles = [p for p in ax.patches if hasattr(p, "get_radius")]
         assert len(circles) == 4 and all(c.get_radius() == 0.05 for c in circles)
         assert ax.get_xlabel() == "x (m)" and ax.get_ylabel() == "y (m)"

@@ -79,7 +79,8 @@ def test_no_figures_writes_the_tables_only(tmp_path, command, tables):
     assert written == tables
     # The same command with figures writes the same tables, plus figures.
     full = tmp_path / "full"
-    res = CliRunner().invoke(main, [command[0], str(SCENARIOS / "perpendicular.yaml"), *command[1:], "--out", str(full)])
+    res = CliRunner().invoke(main, [command[0], str(SCENARIOS / "perpendicular.yaml"), *command[1:],
+                                    "--out", str(full)])
     assert res.exit_code == 0, res.output
     for name in tables:
         assert (out / name).read_bytes() == (full / name).read_bytes(), name

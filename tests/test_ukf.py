@@ -33,7 +33,8 @@ def _compare_with_kalman(sensor_cls, truth0, psi_dot, options=None, start=0):
     return res, x_kf, P_kf
 
 
-@pytest.mark.parametrize("options", [None, {"alpha": 0.5, "beta": 2.0, "kappa": 0.0}, {"alpha": 1.0, "beta": 0.0, "kappa": 3.0}])
+@pytest.mark.parametrize("options", [None, {"alpha": 0.5, "beta": 2.0, "kappa": 0.0},
+                                     {"alpha": 1.0, "beta": 0.0, "kappa": 3.0}])
 def test_ukf_equals_the_kalman_filter_on_a_linear_problem(options):
     res, x_kf, P_kf = _compare_with_kalman(_linear.LinearSensor, [4.0, -0.2], 0.05, options, start=11)
     assert not res.diverged.any()

@@ -124,9 +124,12 @@ from .pairs import (
 )
 
 __all__ = [
-    "BALL_PENALTY", "BLOCK_WINDOWS", "CHUNK", "FIXED_TOL", "ISOTROPIC_RTOL", "GAP_LIMIT", "TIE_ATOL", "TIE_RTOL", "GRID_ALPHA", "GRID_D", "OBSERVABILITY_COLUMNS", "PAIR_COLUMNS", "PRACTICAL_ALPHA", "PRACTICAL_D_FRACTION", "SUMMARY_COLUMNS",
+    "BALL_PENALTY", "BLOCK_WINDOWS", "CHUNK", "FIXED_TOL", "ISOTROPIC_RTOL", "GAP_LIMIT", "TIE_ATOL", "TIE_RTOL",
+    "GRID_ALPHA", "GRID_D", "OBSERVABILITY_COLUMNS", "PAIR_COLUMNS", "PRACTICAL_ALPHA", "PRACTICAL_D_FRACTION",
+    "SUMMARY_COLUMNS",
     "FisherResult", "LieMatrix", "ObservabilityResult", "ObserverObservability", "Pair", "RankResult", "WindowPaths",
-    "analyse", "analyse_observer", "angle_offset", "block_fim", "check_alpha_dependence", "derivative_symbol", "exact_rank", "fisher_along", "fisher_information",
-    "gap_of", "input_derivatives", "lie_matrix", "output_gap", "practical_observability", "rank_along", "scaled_rank", "search_pairs", "search_window",
+    "analyse", "analyse_observer", "angle_offset", "block_fim", "check_alpha_dependence", "derivative_symbol",
+    "exact_rank", "fisher_along", "fisher_information", "gap_of", "input_derivatives", "lie_matrix", "output_gap",
+    "practical_observability", "rank_along", "scaled_rank", "search_pairs", "search_window",
     "settings_for", "stabiliser", "windowed_fim",
 ]

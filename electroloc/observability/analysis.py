@@ -197,7 +197,8 @@ def settings_for(scenario: Scenario, order: int | None = None) -> ObservabilityS
 
 
 
-def analyse_observer(scenario: Scenario, settings: ObservabilitySettings, trajectory: Trajectory, observer) -> ObserverObservability:
+def analyse_observer(scenario: Scenario, settings: ObservabilitySettings, trajectory: Trajectory,
+                     observer) -> ObserverObservability:
     """Run the three analyses for one observer (see the module docstring).
 
     Parameters
@@ -277,7 +278,8 @@ def analyse_observer(scenario: Scenario, settings: ObservabilitySettings, trajec
                 path1 = paths.path(d1, a1)[:2]
             # The image starts at T(X1) and is driven by the same inputs.
             p2 = paths.path(float(d2), float(a2))
-            if not (np.all(model.bind(params).margin(p2[0], p2[1]) > 0) and np.all(model.bind(params).margin(path1[0], path1[1]) > 0)):
+            if not (np.all(model.bind(params).margin(p2[0], p2[1]) > 0)
+                    and np.all(model.bind(params).margin(path1[0], path1[1]) > 0)):
                 continue
             gap = output_gap(model, params, sigma, path1, p2[:2])
             pairs.append(Pair(observer.name, float(t[first]), float(t[last]), d1,

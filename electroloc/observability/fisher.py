@@ -121,7 +121,10 @@ def _blocks(
     n_samples: int, window_steps: int, fetch: Callable[[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]],
     refs: np.ndarray, rank_tol: float, block_windows: int | None = None,
 ) -> FisherResult:
-    """Run :func:`block_fim` over consecutive blocks; ``fetch(lo, hi)`` gives ``(hd, ha, transition)`` of samples ``lo..hi-1``."""
+    """Run :func:`block_fim` over consecutive blocks.
+
+    ``fetch(lo, hi)`` gives ``(hd, ha, transition)`` of samples ``lo..hi-1``.
+    """
     n = int(window_steps)
     out = [np.full(n_samples, np.nan) for _ in range(4)]
     for first, stop in _block_windows(n_samples, n, block_windows):

@@ -58,7 +58,8 @@ class LieMatrix:
         """Number of rows, ``(order + 1) * len(channels)``."""
         return int(self.matrix.shape[0])
 
-    def evaluate(self, d: Any, alpha: Any, inputs: Mapping[tuple[str, int], Any], params: Mapping[str, float]) -> np.ndarray:
+    def evaluate(self, d: Any, alpha: Any, inputs: Mapping[tuple[str, int], Any],
+                 params: Mapping[str, float]) -> np.ndarray:
         """Evaluate ``O`` at many states at once.
 
         Parameters
@@ -385,7 +386,8 @@ def rank_along(
     d = np.asarray(d, dtype=np.float64)
     alpha = np.asarray(alpha, dtype=np.float64)
     n = d.shape[0]
-    out = {name: np.empty(n, dtype=np.int64 if name == "rank" else np.float64) for name in RankResult.__dataclass_fields__}
+    out = {name: np.empty(n, dtype=np.int64 if name == "rank" else np.float64)
+           for name in RankResult.__dataclass_fields__}
     for start in range(0, n, max(1, int(chunk))):
         block = slice(start, min(n, start + max(1, int(chunk))))
         u = {key: np.broadcast_to(np.asarray(inputs[key], dtype=np.float64), (n,))[block] for key in lie.inputs}
@@ -395,7 +397,8 @@ def rank_along(
     return RankResult(**out)
 
 
-def input_derivatives(t: np.ndarray, V: np.ndarray, psi_dot: np.ndarray, max_order: int) -> dict[tuple[str, int], np.ndarray]:
+def input_derivatives(t: np.ndarray, V: np.ndarray, psi_dot: np.ndarray,
+                      max_order: int) -> dict[tuple[str, int], np.ndarray]:
     """The inputs and their time derivatives up to ``max_order`` at the samples ``t``.
 
     Derivatives are second-order finite differences (``numpy.gradient``),

@@ -402,7 +402,8 @@ def _noise(scenario: Scenario, model: SensorModel) -> np.ndarray:
     sigma = np.array([scenario.noise[c] for c in model.channels], dtype=np.float64)
     for c, value in zip(model.channels, sigma):
         if not value > 0:
-            raise ScenarioError(scenario.path, f"noise.{c}", "must be > 0 for the observability analysis, which measures everything against the noise")
+            raise ScenarioError(scenario.path, f"noise.{c}", "must be > 0 for the observability analysis, "
+                                                             "which measures everything against the noise")
     return sigma
 
 
@@ -460,7 +461,8 @@ def search_pairs(
     pairs = []
     for first in range(0, len(t) - window_steps, window_steps):
         last = first + window_steps
-        paths = WindowPaths.build(trajectory.alpha[first:last + 1] - trajectory.alpha[first], steps.at(slice(first, last)), dt)
+        paths = WindowPaths.build(trajectory.alpha[first:last + 1] - trajectory.alpha[first],
+                                  steps.at(slice(first, last)), dt)
         x1 = (float(trajectory.d[first]), float(trajectory.alpha[first]))
         maps = stabiliser(symmetries, x1, [bool(mask[first:last + 1].all()) for mask in conditions])
         found = search_window(model, params, sigma, x1, paths, refs,

@@ -246,7 +246,8 @@ class BatchFilter(ABC):
                 raise ValueError(f"{key}: must be finite, got {value}")
             out[key] = value
         if not 0.0 <= out["domain_margin"] <= MAX_DOMAIN_MARGIN:
-            raise ValueError(f"domain_margin: must be >= 0 and <= {MAX_DOMAIN_MARGIN:g} (m), got {out['domain_margin']:g}")
+            raise ValueError(f"domain_margin: must be >= 0 and <= {MAX_DOMAIN_MARGIN:g} (m), "
+                             f"got {out['domain_margin']:g}")
         return out
 
     # ------------------------------------------------------------ filter API

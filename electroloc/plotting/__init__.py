@@ -305,7 +305,8 @@ def draw_path(ax, simulation, color: str = "C0", label: str | None = None, times
         if times:
             # Beside the pose, off the robot's axis, on the side away from the wall.
             side = np.array([-np.sin(tr.psi[k]), np.cos(tr.psi[k])])
-            if side @ np.array([np.cos(n), np.sin(n)]) > 1e-9 or (abs(side @ [np.cos(n), np.sin(n)]) <= 1e-9 and side[0] < 0):
+            if (side @ np.array([np.cos(n), np.sin(n)]) > 1e-9
+                    or (abs(side @ [np.cos(n), np.sin(n)]) <= 1e-9 and side[0] < 0)):
                 side = -side
             ax.annotate(f"t = {tr.t[k]:g} s", (tr.x[k], tr.y[k]), xytext=tuple(6 * side), textcoords="offset points",
                         ha="left" if side[0] > 0.3 else "right" if side[0] < -0.3 else "center",
@@ -712,7 +713,8 @@ def _draw_log_series(ax, t, series: Sequence[tuple[np.ndarray, dict]], what: str
     ceiling where used. Returns the floor.
     """
     values = [np.asarray(v, dtype=np.float64) for v, _ in series]
-    finite = [v[np.isfinite(v) & (v > 0)] for v in values] + [np.ravel(np.asarray(r, dtype=np.float64)) for r in include]
+    finite = ([v[np.isfinite(v) & (v > 0)] for v in values]
+              + [np.ravel(np.asarray(r, dtype=np.float64)) for r in include])
     floor = _log_floor(finite)
     lowest, highest = 10.0 * floor, max((float(np.max(f)) for f in finite if f.size), default=1.0)
     ceiling = 10.0 * highest
@@ -726,7 +728,8 @@ def _draw_log_series(ax, t, series: Sequence[tuple[np.ndarray, dict]], what: str
             notes.append((f"{name}: {what} = ∞ (singular), drawn at the top", ceiling, kw.get("color")))
     for k, (text, y, color) in enumerate(notes):
         low = y == floor
-        ax.annotate(text, xy=(1.0, y), xycoords=("axes fraction", "data"), xytext=(-3, 2 + 7 * k if low else -2 - 7 * k),
+        ax.annotate(text, xy=(1.0, y), xycoords=("axes fraction", "data"),
+                    xytext=(-3, 2 + 7 * k if low else -2 - 7 * k),
                     textcoords="offset points", fontsize=5.5, color=color, ha="right", va="bottom" if low else "top")
     ax.set_yscale("log")
     zeros = any((v == 0).any() for v in values)
@@ -810,7 +813,8 @@ def observability_figure(result, ax=None):
         axis.axhline(tolerance, color="0.25", linestyle=(0, (4, 2)), linewidth=0.8, zorder=1)
         lo, hi = (math.log10(v) for v in axis.get_ylim())
         below = (math.log10(tolerance) - lo) / (hi - lo) > 0.5  # the label on the side with room
-        axis.annotate(f"convergence tolerance {tolerance:g} {unit}", (0.0, tolerance), xycoords=("axes fraction", "data"),
+        axis.annotate(f"convergence tolerance {tolerance:g} {unit}", (0.0, tolerance),
+                      xycoords=("axes fraction", "data"),
                       xytext=(2, -2 if below else 2), textcoords="offset points", ha="left",
                       va="top" if below else "bottom", fontsize=5.5, color="0.25")
         axis.set_ylabel(f"CRB on ${symbol}$ ({unit})")
@@ -962,7 +966,8 @@ def indistinguishable_figure(result, ax=None):
     axes = axes[:max(len(cases), 1)]
     # One scale for every panel, so that distances compare across pairs.
     reach = 0.5 * L + 2 * p["radius"]
-    pts = np.concatenate([np.column_stack(tr[:2]) for _, _, tracks in drawn for tr in tracks]) if drawn else np.zeros((1, 2))
+    pts = (np.concatenate([np.column_stack(tr[:2]) for _, _, tracks in drawn for tr in tracks]) if drawn
+           else np.zeros((1, 2)))
     y_lo, y_hi = float(pts[:, 1].min()) - reach - 0.2, float(pts[:, 1].max()) + reach + 0.45
     x_hi = float(pts[:, 0].max()) + reach + 0.3
     for k, (a, (case, end, tracks)) in enumerate(zip(axes, drawn)):
@@ -1249,7 +1254,8 @@ def anees_figure(study, ax=None):
         # Say where the band is wide because it is over few runs.
         k = int(np.argmax(thin))
         widest = min(series, key=lambda s: s[0].consistency.runs[k] if s[0].consistency.runs[k] > 0 else np.inf)[0]
-        ax_e.annotate(f"band wide: {_runs_text(int(widest.consistency.runs[k]))}", (t[k], widest.consistency.anees_lower[k]),
+        ax_e.annotate(f"band wide: {_runs_text(int(widest.consistency.runs[k]))}",
+                      (t[k], widest.consistency.anees_lower[k]),
                       xytext=(14, -2), textcoords="offset points", fontsize=5.5, va="center",
                       arrowprops={"arrowstyle": "-", "linewidth": 0.5, "color": "0.3"})
     ax_e.axhline(2.0, color="0.3", linestyle=":", linewidth=0.8, label="state dimension (2)")

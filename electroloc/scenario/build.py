@@ -198,8 +198,8 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
             raise top.error("dt", f"must be smaller than duration ({duration:g} s), got {dt:g}")
         steps = duration / dt
         if steps + 1 > MAX_SAMPLES:
-            raise top.error("dt", f"asks for {steps:.3g} samples ({duration:g} s at {dt:g} s); at most {MAX_SAMPLES:.0e}: "
-                                  "raise dt or shorten duration")
+            raise top.error("dt", f"asks for {steps:.3g} samples ({duration:g} s at {dt:g} s); "
+                                  f"at most {MAX_SAMPLES:.0e}: raise dt or shorten duration")
         if abs(steps - round(steps)) > 1e-6 * steps:
             raise top.error("duration", f"must be a whole number of dt steps ({duration:g} / {dt:g} = {steps:.6g})")
         seed = top.value(keys["seed"])
@@ -262,7 +262,8 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
         for sensor_name in truth_r.data:
             where = truth_r.key(str(sensor_name)[:40])
             if sensor_name not in observed:
-                raise ScenarioError(file, where, f"no observer or 'sensors' entry uses a sensor '{str(sensor_name)[:40]}'; "
+                raise ScenarioError(file, where, "no observer or 'sensors' entry uses a sensor "
+                                                 f"'{str(sensor_name)[:40]}'; "
                                                  f"the scenario observes {', '.join(observed)}")
             entry = truth_r.data[sensor_name]
             if isinstance(entry, Mapping):

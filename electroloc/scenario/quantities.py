@@ -43,7 +43,8 @@ def parse_quantity(text: str, unit: str) -> tuple[float | None, str]:
         return None, "is not a number"
     m = _QUANTITY.match(text)
     if not m:
-        return None, "is not a number" + (f" or a quantity like '1.5 {next(iter(UNITS[unit]))}'" if unit in UNITS else "")
+        return None, "is not a number" + (f" or a quantity like '1.5 {next(iter(UNITS[unit]))}'"
+                                          if unit in UNITS else "")
     number, written = m.group(1), m.group(2)
     value = float(number)
     if written is None:

@@ -109,12 +109,13 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
         Key("name", "name", doc="names the output folder `DIR/<name>/`: letters, digits, `-`, `_` and `.`, "
                                 "starting with a letter or digit, at most 64 characters"),
         Key("description", "string", default="", doc="free text, at most 2,000 characters"),
-        Key("duration", "number", "s", doc="length of the run; a whole number of `dt` steps (to 1e-6 relative)", minimum=0.0,
-            maximum=1e6, exclusive_minimum=True),
+        Key("duration", "number", "s", doc="length of the run; a whole number of `dt` steps (to 1e-6 relative)",
+            minimum=0.0, maximum=1e6, exclusive_minimum=True),
         Key("dt", "number", "s", doc="sample period, smaller than `duration`: samples at `t = k dt`, "
                                      "`k = 0 .. duration/dt`, at most 10^8 samples in all",
             minimum=0.0, maximum=1e3, exclusive_minimum=True),
-        Key("seed", "integer", default=0, doc="seeds the measurement noise (one stream per sensor) and the odometry noise", minimum=0,
+        Key("seed", "integer", default=0,
+            doc="seeds the measurement noise (one stream per sensor) and the odometry noise", minimum=0,
             maximum=2**63 - 1),
         *_physical(),
         Key("state", "mapping", doc="the initial true state, below"),
@@ -150,8 +151,9 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
             100.0),
         Key("psi_dot", "signal", "rad/s", 0.0, "yaw rate, counter-clockwise seen from above: a number or a signal",
             -100.0, 100.0),
-        Key("file", "file", default=None, doc="alone, instead of `V` and `psi_dot`: a CSV file of columns `t, V, psi_dot` inside "
-                                "the scenario's folder"),
+        Key("file", "file", default=None,
+            doc="alone, instead of `V` and `psi_dot`: a CSV file of columns `t, V, psi_dot` inside "
+                "the scenario's folder"),
     ),
     "odometry_input": (
         Key("sigma", "number", "", 0.0, "standard deviation of the white Gaussian noise added to the input at every "
@@ -168,7 +170,8 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
     ),
     "detection": (
         Key("mode", "choice", default="relative", choices=("relative", "sigma"),
-            doc="`relative`: threshold on `abs(I - I_0) / I_0`; `sigma`: on `abs(I - I_0)` in noise standard deviations"),
+            doc="`relative`: threshold on `abs(I - I_0) / I_0`; "
+                "`sigma`: on `abs(I - I_0)` in noise standard deviations"),
         Key("threshold", "number", "1", default=None, doc="`8.0e-4` in `relative` mode, `5.0` in `sigma` mode by "
                                                           "default", minimum=0.0,
             maximum=1e6, exclusive_minimum=True),

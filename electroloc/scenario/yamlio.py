@@ -123,7 +123,8 @@ def _check_size(node) -> None:
         if isinstance(current, yaml.ScalarNode):
             expanded[id(current)] = 1
             continue
-        children = [v for pair in current.value for v in pair] if isinstance(current, yaml.MappingNode) else list(current.value)
+        children = ([v for pair in current.value for v in pair] if isinstance(current, yaml.MappingNode)
+                    else list(current.value))
         if not done:
             if id(current) in expanded:
                 continue
@@ -132,7 +133,8 @@ def _check_size(node) -> None:
             continue
         total = 1 + sum(expanded.get(id(c), 1) for c in children)
         if total > MAX_NODES:
-            raise _Refused(f"expands to more than {MAX_NODES} values (aliases of aliases?)", current.start_mark.line + 1)
+            raise _Refused(f"expands to more than {MAX_NODES} values (aliases of aliases?)",
+                           current.start_mark.line + 1)
         expanded[id(current)] = total
 
 
@@ -181,7 +183,8 @@ def load_yaml(path: str | Path, what: str = "file") -> Any:
         p = Path(path)
         size = p.stat().st_size
         if size > MAX_BYTES:
-            raise ScenarioError(file, None, f"the {what} is {size / 2**20:.1f} MiB, larger than {MAX_BYTES // 2**20} MiB")
+            raise ScenarioError(file, None,
+                                f"the {what} is {size / 2**20:.1f} MiB, larger than {MAX_BYTES // 2**20} MiB")
         raw = p.read_bytes()
     except FileNotFoundError:
         raise ScenarioError(file, None, f"{what} not found") from None

@@ -21,5 +21,6 @@ PARAMETER_KEYS = PHYSICAL_KEYS
 __all__ = [
     "PARAMETERS", "PARAMETER_KEYS", "PHYSICAL", "PHYSICAL_KEYS", "RESERVED_COLUMNS", "TABLE_PARAMETERS",
     "BoundSensor", "NumericSensor", "ParameterSpec", "Response", "ResponseBound", "SensorModel", "Symbols",
-    "SubsetBound", "SymbolicBound", "SymbolicSensor", "TableBound", "check_params", "guarded", "symbols", "validate_declaration",
+    "SubsetBound", "SymbolicBound", "SymbolicSensor", "TableBound", "check_params", "guarded", "symbols",
+    "validate_declaration",
 ]

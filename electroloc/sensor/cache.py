@@ -132,7 +132,8 @@ def store_table(table_id: str, key: Mapping[str, Any], arrays: Mapping[str, np.n
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        raise CacheError(f"cache folder {path.parent}: cannot write {path.name} ({exc.strerror or exc}); {hint}") from None
+        raise CacheError(f"cache folder {path.parent}: cannot write {path.name} ({exc.strerror or exc}); "
+                         f"{hint}") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

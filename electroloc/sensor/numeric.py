@@ -330,7 +330,8 @@ class NumericSensor(SensorModel):
         }
 
     # ----------------------------------------------------------- evaluation
-    def _forward_checked(self, d: np.ndarray, alpha: np.ndarray, values: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    def _forward_checked(self, d: np.ndarray, alpha: np.ndarray,
+                         values: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
         from .symbolic import guarded
 
         out = guarded(self, "forward()", self.forward, d, alpha, dict(values))

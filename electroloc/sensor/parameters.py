@@ -97,7 +97,8 @@ class ParameterSpec:
             hi is not None and (value > hi or (self.exclusive_maximum and value == hi))
         )
         if bad:
-            raise ParameterError(f"'{self.key}' must be {self.constraint()} ({self.unit}), got {value:g}", self.key, raw)
+            raise ParameterError(f"'{self.key}' must be {self.constraint()} ({self.unit}), got {value:g}",
+                                 self.key, raw)
         return value
 
 

@@ -404,7 +404,8 @@ class SymbolicBound(BoundSensor):
 
     def __init__(self, model: SymbolicSensor, params: Mapping[str, float | int]):
         super().__init__(model, params)
-        self.arguments = tuple(float(self.params[k]) for k in (*PHYSICAL_KEYS, *(p.key for p in model.own_parameters())))
+        self.arguments = tuple(float(self.params[k])
+                               for k in (*PHYSICAL_KEYS, *(p.key for p in model.own_parameters())))
         self._attach(model._compiled)
 
     def _attach(self, compiled: _Compiled) -> None:

@@ -271,7 +271,8 @@ def _axis(file: str, i: int, entry: Any) -> Axis:
         try:
             split_path(k)
         except ValueError:
-            raise ScenarioError(file, at, f"{shown(k)} is not a key path (e.g. noise.I or observers[Ofk2].P0)") from None
+            raise ScenarioError(file, at,
+                                f"{shown(k)} is not a key path (e.g. noise.I or observers[Ofk2].P0)") from None
     if r.has("name"):
         name = string(file, r.key("name"), r.raw("name"), Key("name", "string"))
     elif len(keys) == 1:
