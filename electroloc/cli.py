@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import signal
-import sys
 from pathlib import Path
 
 import click
@@ -188,7 +187,7 @@ def load_scenarios(paths):
         from .provenance import scenario_inputs
 
         claim.add_inputs(scenario_inputs(scenarios))
-    seen = {}
+    seen: dict[str, str] = {}
     for sc in scenarios:
         if sc.name in seen:
             raise ScenarioError(sc.path, "name",
@@ -597,7 +596,7 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
     """
     from .outputs import write_validation
     from .resources import estimate_simulate
-    from .validate import error_along, error_map
+    from .validate import ErrorMap, TrajectoryErrors, error_along, error_map
 
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios) if scenarios else []
@@ -631,7 +630,8 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
                                           "(e.g. two-spheres-exact) or a truth model in the scenario")
                 values = {**sc.sensor_params(judged), **sc.sensor_params(ref)}
                 pairs.append((sc, sensor, judged, ref, values, dict(sc.noise)))
-    maps, along = [], []
+    maps: list[ErrorMap] = []
+    along: list[TrajectoryErrors] = []
     done = set()
     for sc, sensor, judged, ref, values, sig in pairs:
         key = (judged, ref, tuple(sorted(values.items())))
@@ -795,4 +795,4 @@ def run() -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(run())
+    run()  # exits: click's main() ends the process with the command's status

@@ -115,13 +115,13 @@ def build_filter(config: Scenario, spec: ObserverSpec, log: Log | None = None, s
         if config.kind != "scenario":
             raise ScenarioError(config.path, None, "a filter for a configuration needs a log")
         t = config.times
-        V, w = config.inputs(t)
+        V, w = config.inputs(t)  # type: ignore[misc]  # a scenario has inputs
         log = Log(spec.sensor, (), t, V, w, np.empty((len(t), 0)))
     sensor = observer_sensor(spec, log) if sensor is None else sensor
     steps = log_steps(log.t, log.V, log.psi_dot)
     dts = np.diff(log.t)
     dt = float(dts[0]) if np.ptp(dts) <= 1e-12 * abs(dts[0]) else dts
-    problem = FilterProblem(sensor, dt, steps, spec.matrix("Q"), spec.matrix("R"), tuple(spec.input_noise))
+    problem = FilterProblem(sensor, dt, steps, spec.matrix("Q"), spec.matrix("R"), (*spec.input_noise,))
     return load_observer(spec.filter)(problem, spec.options)
 
 
@@ -167,7 +167,7 @@ class Estimation:
         """Table II's measures per observer and initial estimate (needs truth columns)."""
         from .observe import table2
 
-        return table2([self])
+        return table2([self])  # type: ignore[list-item]  # an Estimation has what table2 reads of an Observation
 
 
 def estimate(
@@ -226,7 +226,7 @@ def estimate(
                 f"({float(np.asarray(sensor.free_values())[j]):.6g} A) by more than the threshold. If the robot starts "
                 "far from the wall, the free value is wrong: calibrate the sensor (electroloc calibrate) or set "
                 "free_value")
-        runs[spec.name] = ObserverRun(spec, result, start, np.asarray(sensor.free_values()))
+        runs[spec.name] = ObserverRun(spec, result, start, np.asarray(sensor.free_values()))  # type: ignore[arg-type]  # keep=True: a result
         if progress is not None:
             when = metrics.detection_time(log.t, start[0])
             detected = "no detection" if np.isnan(when) else f"detection at t = {float(when):.2f} s"

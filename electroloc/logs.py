@@ -112,7 +112,7 @@ class Log:
 
         if self.y.ndim != 2:
             raise ValueError("a batch log has no single table; select a run first")
-        cols = {"t": self.t, "V": self.V, "psi_dot": self.psi_dot}
+        cols: dict[str, Any] = {"t": self.t, "V": self.V, "psi_dot": self.psi_dot}
         cols.update({c: self.y[:, j] for j, c in enumerate(self.channels)})
         if self.has_truth:
             cols.update({"d": self.d, "alpha": self.alpha})

@@ -375,8 +375,8 @@ def monte_carlo(
         for spec in (s for s in specs if s.sensor == sensor):
             batches[spec.name] = _observer_batches(simulation, spec, log, keep_runs, on_step, bands)
         del y, log
-    runs = tuple(run for spec in specs for run in batches[spec.name])
-    return MonteCarloStudy(simulation, int(n_runs), runs)
+    study_runs = tuple(run for spec in specs for run in batches[spec.name])
+    return MonteCarloStudy(simulation, int(n_runs), study_runs)
 
 
 def total_steps(scenario: Scenario, names: Iterable[str] | None = None) -> int:

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 
@@ -50,8 +50,8 @@ def wrap_angle(angle: Any) -> Any:
         out = angle - TWO_PI * round(angle / TWO_PI)
         return (out + TWO_PI if out <= -math.pi else out) + 0.0
     a = np.asarray(angle, dtype=np.float64)
-    out = a - TWO_PI * np.rint(a / TWO_PI)
-    return np.where(out <= -math.pi, out + TWO_PI, out) + 0.0
+    wrapped = a - TWO_PI * np.rint(a / TWO_PI)
+    return np.where(wrapped <= -math.pi, wrapped + TWO_PI, wrapped) + 0.0
 
 
 @dataclass(frozen=True)
@@ -83,8 +83,20 @@ class StepInputs:
         return StepInputs(*(np.asarray(getattr(self, f))[index] for f in ("V0", "Vh", "V1", "w0", "wh", "w1")))
 
 
+@overload
 def rk4_increment(
-    alpha: np.ndarray, u: StepInputs, dt: float, jacobian: bool = True
+    alpha: np.ndarray, u: StepInputs, dt: float | np.ndarray, jacobian: Literal[True] = True
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+
+
+@overload
+def rk4_increment(
+    alpha: np.ndarray, u: StepInputs, dt: float | np.ndarray, jacobian: Literal[False]
+) -> tuple[np.ndarray, np.ndarray, None]: ...
+
+
+def rk4_increment(
+    alpha: np.ndarray, u: StepInputs, dt: float | np.ndarray, jacobian: bool = True
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
     """One classical RK4 step of eq. (8).
 
@@ -94,8 +106,8 @@ def rk4_increment(
         Angle at the start of the step.
     u : StepInputs
         Inputs at the start, middle and end of the step.
-    dt : float, s
-        Step length.
+    dt : float or ndarray, s
+        Step length (one per step, broadcast against ``alpha``).
     jacobian : bool
         Also return the derivative (skipped by the simulator, for speed).
 

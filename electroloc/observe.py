@@ -143,7 +143,7 @@ def run_metrics(observation, name: str) -> dict[str, np.ndarray]:
     res = run.result
     tol = sc.convergence
     healthy = res.active & ~res.diverged
-    d, alpha = log.d[:, None], log.alpha[:, None]
+    d, alpha = log.d[:, None], log.alpha[:, None]  # type: ignore[index]  # has_truth: both set
     d_hat, alpha_hat = res.x[..., 0], res.x[..., 1]
     ok = metrics.in_tolerance(d, alpha, d_hat, alpha_hat, tol.tol_d, tol.tol_alpha) & healthy
     ok_mirror = metrics.in_tolerance(d, alpha, d_hat, alpha_hat, tol.tol_d, tol.tol_alpha, mirror=True) & healthy
@@ -151,7 +151,7 @@ def run_metrics(observation, name: str) -> dict[str, np.ndarray]:
     return {
         "detection_time": metrics.detection_time(log.t, run.start),
         "convergence_time": metrics.convergence_time(log.t, run.start, index),
-        "convergence_distance": metrics.convergence_distance(log.d, index),
+        "convergence_distance": metrics.convergence_distance(log.d, index),  # type: ignore[arg-type]
         "converged_to": metrics.converged_to(ok[-1], ok_mirror[-1]),
         "diverged": res.diverged[-1].astype(int),
     }

@@ -103,9 +103,9 @@ def _validate(group: str, name: str, obj: Any) -> None:
 
         if not (isinstance(obj, type) and issubclass(obj, BatchFilter)):
             raise TypeError(f"{obj!r} is not a BatchFilter subclass")
-        missing = [m for m in ("predict", "update") if getattr(obj, m) is getattr(BatchFilter, m)]
-        if missing:
-            raise TypeError(f"does not define {', '.join(missing)}()")
+        undefined = [m for m in ("predict", "update") if getattr(obj, m) is getattr(BatchFilter, m)]
+        if undefined:
+            raise TypeError(f"does not define {', '.join(undefined)}()")
         if not _SAFE_NAME.match(name):
             raise TypeError(f"filter name {name!r} is not a plain name")
     elif not isinstance(obj, type):
@@ -240,11 +240,12 @@ def load_sensor(name: str):
         cls = info.obj
 
         class _Probe:  # what guarded() needs to name the plugin before an instance exists
-            pass
+            name: str
+            distribution: str
 
         probe = _Probe()
         probe.name, probe.distribution = info.name, info.distribution
-        model = guarded(probe, "__init__()", cls)
+        model = guarded(probe, "__init__()", cls)  # type: ignore[arg-type]  # guarded() reads these two only
         model.distribution, model.version = info.distribution, info.version
         _INSTANCES[name] = model
     return _INSTANCES[name]

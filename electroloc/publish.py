@@ -54,7 +54,7 @@ from .interrupts import Interrupted, shielded
 try:  # POSIX; elsewhere runs are not locked against each other
     import fcntl
 except ImportError:  # pragma: no cover
-    fcntl = None
+    fcntl = None  # type: ignore[assignment]
 
 #: Written into every output folder, so that --force replaces only folders
 #: electroloc wrote (never, say, a home folder named by mistake).

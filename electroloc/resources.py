@@ -39,6 +39,7 @@ import os
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import EllipsisType
 
 from .errors import ResourceError
 
@@ -527,7 +528,7 @@ def estimate_log(path: str | Path, key: str = "LOG") -> Plan:
 
 
 # ----------------------------------------------------------------------- checking
-def check(plan: Plan, memory: Memory | None = ..., fraction: float = USABLE_FRACTION) -> None:
+def check(plan: Plan, memory: Memory | EllipsisType | None = ..., fraction: float = USABLE_FRACTION) -> None:
     """Refuse ``plan`` if its peak exceeds ``fraction`` of the memory available.
 
     Parameters
@@ -570,7 +571,7 @@ def _most_runs(plan: Plan, budget: float) -> int:
     lo, hi = 0, plan.runs
     while lo < hi:
         mid = (lo + hi + 1) // 2
-        if plan.resize(mid).peak <= budget:
+        if plan.resize(mid).peak <= budget:  # type: ignore[misc]  # the caller checked resize
             lo = mid
         else:
             hi = mid - 1

@@ -12,6 +12,7 @@ from __future__ import annotations
 import zlib
 from collections.abc import Mapping
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -91,8 +92,9 @@ class Simulation:
         m = self.measurements[sensor]
         tr = self.trajectory
         meta = {"truth_model": m.model, "distribution": m.distribution, "version": m.version}
+        # simulate() sets both measured inputs.
         return Log(sensor, m.channels, tr.t,
-                   self.V_measured if V is None else V, self.psi_dot_measured if psi_dot is None else psi_dot,
+                   self.V_measured if V is None else V, self.psi_dot_measured if psi_dot is None else psi_dot,  # type: ignore[arg-type]
                    m.noisy if y is None else y, tr.d, tr.alpha, m.free_values, None, meta)
 
 
@@ -216,7 +218,7 @@ def trajectory_table(trajectory: Trajectory, simulation: Simulation | None = Non
     """
     import pandas as pd
 
-    cols = {
+    cols: dict[str, Any] = {
         "t": trajectory.t, "x": trajectory.x, "y": trajectory.y, "psi": trajectory.psi,
         "d": trajectory.d, "alpha": trajectory.alpha, "V": trajectory.V, "psi_dot": trajectory.psi_dot,
     }

@@ -151,7 +151,7 @@ def _screen_points(model: SensorModel, n: int = 4) -> list[tuple[float, ...]]:
     no unit), from a fixed seed so the screen is reproducible.
     """
     rng = np.random.default_rng(20240604)
-    points = []
+    points: list[tuple[float, ...]] = []
     while len(points) < n:
         p = {
             "conductivity": rng.uniform(0.003, 0.3),
@@ -163,7 +163,7 @@ def _screen_points(model: SensorModel, n: int = 4) -> list[tuple[float, ...]]:
         d = p["spacing"] / 2 + p["radius"] + rng.uniform(0.2, 2.0)
         alpha = rng.uniform(-np.pi, np.pi)
         if float(model.margin(d, alpha, p)) > 0:
-            points.append((d, alpha, *model.parameter_values(p)))
+            points.append((d, alpha, *model.parameter_values(p)))  # type: ignore[attr-defined]  # callers check the symbolic capability
     return points
 
 
@@ -201,8 +201,8 @@ def find_symmetries(model: SensorModel, divisions: int = DIVISIONS) -> tuple[Sym
     if cached is not None and divisions == DIVISIONS:
         return cached
     s = symbols()
-    channels = [model.symbolic[c] for c in model.channels]
-    args = (*s.state, *model.parameter_symbols())
+    channels = [model.symbolic[c] for c in model.channels]  # type: ignore[attr-defined]  # callers check the symbolic capability
+    args = (*s.state, *model.parameter_symbols())  # type: ignore[attr-defined]  # callers check the symbolic capability
     g_fn = sp.lambdify(args, channels, modules="numpy")
     points = _screen_points(model)
     f = locomotion_field(s)

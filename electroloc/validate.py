@@ -26,11 +26,14 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .errors import ElectrolocError
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = ["GAP_GRID", "ALPHA_GRID", "ErrorMap", "TrajectoryErrors", "error_along", "error_map"]
 
@@ -164,7 +167,7 @@ def _reference_error(bound) -> dict[str, float]:
 
 
 def error_map(model: str, reference: str, params: Mapping[str, Any], noise: Mapping[str, float] | None = None,
-              gaps: Sequence[float] = GAP_GRID, alphas_deg: Sequence[float] = ALPHA_GRID,
+              gaps: ArrayLike = GAP_GRID, alphas_deg: ArrayLike = ALPHA_GRID,
               channels: Sequence[str] | None = None) -> ErrorMap:
     """The error map of ``model`` against ``reference`` (see the module docstring).
 

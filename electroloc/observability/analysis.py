@@ -49,7 +49,7 @@ class ObserverObservability:
 
     observer: str
     sensor: str
-    lie: LieMatrix
+    lie: LieMatrix | None  # None for a numeric model (no Lie derivatives)
     ranks: RankResult
     rank_exact: np.ndarray  # float, NaN where no exact check was done
     fisher: FisherResult
@@ -188,7 +188,7 @@ def settings_for(scenario: Scenario, order: int | None = None) -> ObservabilityS
     settings = scenario.observability
     if order is None:
         return settings
-    most = int(block("observability")["order"].maximum)
+    most = int(block("observability")["order"].maximum)  # type: ignore[arg-type]  # the schema sets it
     if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= order <= most:
         raise ScenarioError(scenario.path, "observability.order",
                             f"the --order override must be an integer from 1 to {most} (the documented maximum), "
@@ -330,5 +330,4 @@ def analyse(scenario: Scenario, order: int | None = None, trajectory: Trajectory
             by_sensor[ob.sensor] = analyse_observer(scenario, settings, trajectory, ob)
         done = by_sensor[ob.sensor]
         observers.append(replace(done, observer=ob.name, pairs=tuple(replace(p, observer=ob.name) for p in done.pairs)))
-    observers = tuple(observers)
-    return ObservabilityResult(scenario, settings, trajectory, observers)
+    return ObservabilityResult(scenario, settings, trajectory, tuple(observers))

@@ -135,7 +135,9 @@ def _blocks(
     return FisherResult(*out)
 
 
-def _array_fetch(H: np.ndarray, transition: np.ndarray, sigma: np.ndarray):
+def _array_fetch(
+    H: np.ndarray, transition: np.ndarray, sigma: np.ndarray
+) -> Callable[[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]:
     H = np.asarray(H, dtype=np.float64)
     transition = np.asarray(transition, dtype=np.float64)
     sigma = np.asarray(sigma, dtype=np.float64)

@@ -126,7 +126,7 @@ def check_alpha_dependence(model: SensorModel) -> None:
     require_symbolic(model, "the Lie-derivative rank")
 
     alpha = symbols().alpha
-    if not any(alpha in model.symbolic[c].free_symbols for c in model.channels):
+    if not any(alpha in model.symbolic[c].free_symbols for c in model.channels):  # type: ignore[attr-defined]  # symbolic: checked by require_symbolic
         raise PluginError(
             f"sensor '{model.name}': no channel depends on alpha, so the wall's angle is invisible "
             "to it and its observability cannot be analysed"
@@ -168,7 +168,7 @@ def lie_matrix(model: SensorModel, order: int) -> LieMatrix:
     s = symbols()
     x = sp.Matrix(s.state)
     f = locomotion_field(s)
-    g = sp.Matrix([model.symbolic[c] for c in model.channels])
+    g = sp.Matrix([model.symbolic[c] for c in model.channels])  # type: ignore[attr-defined]  # symbolic: checked by require_symbolic
     # L^k involves input derivatives up to order k - 1, so O needs up to order - 1.
     keys = [(name, k) for k in range(order) for name in INPUTS]
     usym = {key: derivative_symbol(*key) for key in keys}
@@ -182,13 +182,13 @@ def lie_matrix(model: SensorModel, order: int) -> LieMatrix:
         levels.append(nxt)
     blocks = [level.jacobian(x) for level in levels]
     matrix = sp.Matrix.vstack(*blocks)
-    args = (*s.state, *(usym[key] for key in keys), *model.parameter_symbols())
+    args = (*s.state, *(usym[key] for key in keys), *model.parameter_symbols())  # type: ignore[attr-defined]  # symbolic: checked by require_symbolic
     entries = [matrix[i, j] for i in range(matrix.shape[0]) for j in range(2)]
     function = sp.lambdify(args, entries, modules="numpy", cse=True)
     m = len(model.channels)
     row_order = np.repeat(np.arange(order + 1), m)
     result = LieMatrix(model.name, order, tuple(model.channels), matrix, tuple(keys), row_order, function,
-                       model.parameter_values)
+                       model.parameter_values)  # type: ignore[attr-defined]  # symbolic: checked by require_symbolic
     per_model[order] = result
     return result
 

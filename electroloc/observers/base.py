@@ -276,8 +276,8 @@ class BatchFilter(ABC):
         if isinstance(d, float):
             short = floor - self.sensor.margin_scalar(d, alpha)
             return d + short if short > 0 else d
-        short = floor - np.asarray(self.sensor.margin(d, alpha), dtype=np.float64)
-        return d + np.maximum(short, 0.0)
+        shortfall = floor - np.asarray(self.sensor.margin(d, alpha), dtype=np.float64)
+        return d + np.maximum(shortfall, 0.0)
 
 
 @dataclass
@@ -376,21 +376,22 @@ def run_filter(
     if scalar:
         rows = [[float(v) for v in row] for row in (y if y.ndim == 2 else y[:, 0, :])]
         first = int(start[0])
-        diverged = False
+        diverged: Any = False  # a bool on this path, an array of runs on the batch path (so is active)
     else:
         per_run = y.ndim == 3
         m = y.shape[-1]
         diverged = np.zeros(n_runs, dtype=bool)
 
-    record = [] if keep else None
-    active_log = np.zeros((T, n_runs), dtype=bool) if keep else None
-    diverged_log = np.zeros((T, n_runs), dtype=bool) if keep else None
+    if keep:
+        record: list[tuple] = []
+        active_log = np.zeros((T, n_runs), dtype=bool)
+        diverged_log = np.zeros((T, n_runs), dtype=bool)
     # Non-finite numbers are the health check's business (the run is flagged
     # diverged), not numpy warnings on the user's terminal.
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         for k in range(T):
             if scalar:
-                active = k >= first
+                active: Any = k >= first
                 if k == first and not initial_ok:
                     diverged = True
                 if active and not diverged:

@@ -88,7 +88,7 @@ class EKF(BatchFilter):
             self._Vh, self._wh, self._dts = self._Vh.tolist(), self._wh.tolist(), self._dts.tolist()
         else:  # every run has its own measured inputs: rows of (N,) arrays
             self._dd0, self._f0, self._dalpha = list(dd0), list(f0), list(dalpha)
-            self._Vh, self._wh, self._dts = list(self._Vh), list(self._wh), list(self._dts)
+            self._Vh, self._wh, self._dts = list(self._Vh), list(self._wh), list(self._dts)  # type: ignore[assignment]
         self._q = [tuple(float(v[k]) for v in q) for k in range(len(dts))]
         R = np.asarray(problem.R, dtype=np.float64)
         m = len(self.sensor.channels)

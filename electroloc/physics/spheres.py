@@ -62,13 +62,16 @@ to a tolerance and returns the difference as the error estimate.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from electroloc.errors import DomainError
+
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
 
 __all__ = [
     "DipoleCurrents",
@@ -280,13 +283,13 @@ def _check_geometry(centres: np.ndarray, radii: np.ndarray, wall: Wall | None) -
 
 
 def solve_spheres(
-    centres: Sequence[Sequence[float]],
-    radii: Sequence[float],
+    centres: ArrayLike,
+    radii: ArrayLike,
     frame: np.ndarray,
     degree: int,
     *,
-    potentials: Sequence[float] | None = None,
-    differences: Sequence[float] | None = None,
+    potentials: ArrayLike | None = None,
+    differences: ArrayLike | None = None,
     wall: Wall | None = None,
 ) -> SphereSolution:
     """Solve for the surface charges of conducting spheres (see the module docstring).
@@ -344,7 +347,7 @@ def solve_spheres(
             sources = []
             if i != j:
                 sources.append((1.0, nodes, centres[i]))
-            if mirrored is not None:
+            if mirrored is not None and wall is not None:  # (mirrored implies a wall)
                 # k phi_i(P x) is the field of sphere i's image, centred at P c_i.
                 sources.append((wall.reflection, mirrored, wall.mirror(centres[i:i + 1])[0]))
             for factor, points, seen_from in sources:

@@ -101,7 +101,7 @@ def style_context() -> Iterator[None]:
     """The house style (:data:`STYLE`) for the duration of a ``with`` block only."""
     import matplotlib
 
-    with matplotlib.rc_context(STYLE):
+    with matplotlib.rc_context(STYLE):  # type: ignore[arg-type]  # the stubs type the keys as literals
         yield
 
 
@@ -670,7 +670,7 @@ def _map_label(label: str) -> str:
 
 def _draw_pair_strip(ax, result) -> None:
     """One row per observer and kind: proved symmetries solid, the search's pairs hatched or open."""
-    rows = []  # (label, colour, has bars)
+    rows: list[tuple[str, str, bool]] = []  # (label, colour, has bars)
     for n, ob in enumerate(result.observers):
         color = f"C{n}"
         proved, images, found = _pair_kinds(result, ob)
@@ -845,7 +845,7 @@ def observability_figure(result, ax=None):
     ax_s.set_xlabel("time $t$ (s)")
     ax_s.set_xlim(t[0], t[-1])
     if ax is None:
-        handles = [Line2D([], [], color=f"C{i}", linewidth=w) for i, w in enumerate(widths)]
+        handles: list[Any] = [Line2D([], [], color=f"C{i}", linewidth=w) for i, w in enumerate(widths)]  # and patches
         labels = [f"{ob.observer} ({ob.sensor})" for ob in observers]
         handles += [Line2D([], [], color="0.3", linestyle=(0, (2, 2)), linewidth=0.9),
                     Patch(facecolor="0.5", alpha=0.55, linewidth=0),
@@ -1180,7 +1180,7 @@ def rmse_figure(study, ax=None):
     _set_mc_xlim(ax_d, study)
     ax_d.set_title(f"{study.scenario.name}: {study.n_runs} Monte Carlo runs")
     if ax is None:
-        handles = [Line2D([], [], **kw) for _, _, kw in series]
+        handles: list[Any] = [Line2D([], [], **kw) for _, _, kw in series]  # and patches
         labels = [label for _, label, _ in series]
         handles += [Line2D([], [], color=kw["color"], linestyle="-", linewidth=0.7) for _, kw in bounds]
         labels += [f"{run.spec.name}: sqrt(PCRB)" for run, _ in bounds]

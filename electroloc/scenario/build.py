@@ -208,8 +208,8 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
         seed = 0
 
     params = {}
-    for spec in PHYSICAL:
-        params[spec.key] = top.value(keys[spec.key])
+    for pspec in PHYSICAL:
+        params[pspec.key] = top.value(keys[pspec.key])
     try:
         check_params(params)
     except ParameterError as exc:
@@ -299,10 +299,10 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
         pr = sp_r.sub(model_name)
         pr.check_keys(list(own) or ["(none: this model has no parameters of its own)"])
         values = {}
-        for key, spec in own.items():
+        for key, pspec in own.items():
             if pr.has(key):
                 try:
-                    values[key] = spec.check(_quantity_or_raw(file, pr.key(key), pr.raw(key), spec.unit))
+                    values[key] = pspec.check(_quantity_or_raw(file, pr.key(key), pr.raw(key), pspec.unit))
                 except ParameterError as exc:
                     raise pr.error(key, exc.reason.replace(f"'{key}' ", "")) from None
         sensor_parameters[model_name] = values

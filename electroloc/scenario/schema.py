@@ -348,7 +348,7 @@ def _range_error(key: Key, value: float, unit: str) -> str:
             text = f"must be {key.constraint()}{u}, got {value:g}"
     else:
         text = f"must be {'<' if key.exclusive_maximum else '<='} {fmt(hi)}{u}, got {value:g}"
-        if lo is not None and lo == -hi:
+        if lo is not None and hi is not None and lo == -hi:
             text = f"must be {key.constraint()}{u}, got {value:g}"
         elif lo is not None and lo >= 0:
             text += " (the documented maximum)"
@@ -407,11 +407,12 @@ def string(file: str, where: str, raw: Any, key: Key | None = None) -> str:
         raise ScenarioError(file, where, "must not contain a NUL character")
     kind = key.kind if key is not None else "string"
     if kind == "name" and not _NAME.fullmatch(raw):
-        if "@" in raw and all(_NAME.fullmatch(p) for p in raw.split("@", 1)) and key.name in ("sensor", "model"):
+        if (key is not None and "@" in raw and all(_NAME.fullmatch(p) for p in raw.split("@", 1))
+                and key.name in ("sensor", "model")):
             return raw
         raise ScenarioError(file, where, f"must be a plain name (letters, digits, '-', '_', '.'; at most 64 "
                                          f"characters), got {shown(raw)}")
-    if kind == "choice" and raw not in key.choices:
+    if kind == "choice" and key is not None and raw not in key.choices:
         raise ScenarioError(file, where, f"must be one of {', '.join(key.choices)}, got {shown(raw)}")
     if kind == "string" and len(raw) > 2000:
         raise ScenarioError(file, where, f"is longer than 2,000 characters ({len(raw)})")

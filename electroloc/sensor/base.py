@@ -303,7 +303,7 @@ class BoundSensor(ABC):
         return d, alpha
 
 
-def validate_declaration(cls: type) -> None:
+def validate_declaration(cls: type[SensorModel]) -> None:
     """Check a sensor class's declared names and channels (the plugin loader calls it).
 
     Raises

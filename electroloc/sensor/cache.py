@@ -128,7 +128,9 @@ def store_table(table_id: str, key: Mapping[str, Any], arrays: Mapping[str, np.n
         raise CacheError(f"cache folder {path.parent}: cannot be written ({exc.strerror or exc}); {hint}") from None
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, __meta__=np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()})
+            # Any-typed: numpy's stubs would match the arrays against savez's allow_pickle keyword.
+            members: dict[str, Any] = {"__meta__": np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()}}
+            np.savez(fh, **members)
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)

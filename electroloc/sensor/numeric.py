@@ -469,7 +469,7 @@ class NumericSensor(SensorModel):
 
     def accuracy(self, params: Mapping[str, Any]) -> dict[str, Any]:
         """The table's stated errors for ``params`` (builds the table if needed)."""
-        return self.bind(params).table.accuracy()
+        return self.bind(params).table.accuracy()  # type: ignore[attr-defined]  # a TableBound
 
 
 class TableBound(BoundSensor):

@@ -179,4 +179,4 @@ class BicubicSpline:
                 d_dy += wx[a] * row_dy
         if not derivatives:
             return value
-        return value, d_dx / self.x.step, d_dy / self.y.step
+        return value, d_dx / self.x.step, d_dy / self.y.step  # type: ignore[operator]  # arrays with derivatives

@@ -317,13 +317,13 @@ class SymbolicSensor(SensorModel):
 
     def _matches(self, exprs: Mapping[str, Any], compiled: _Compiled) -> bool:
         """Whether a loaded entry was compiled from ``exprs`` (warns if not)."""
-        if self._srepr_digest(exprs) == compiled.payload["srepr"]:
+        if self._srepr_digest(exprs) == compiled.payload["srepr"]:  # type: ignore[index]  # a loaded entry: payload set
             return True
         import warnings
 
         from .cache import CacheWarning
 
-        warnings.warn(f"compiled sensor code {_cache.compiled_path(self.name, compiled.key)} does not match the "
+        warnings.warn(f"compiled sensor code {_cache.compiled_path(self.name, compiled.key)} does not match the "  # type: ignore[arg-type]
                       f"expressions of sensor '{self.name}' (its key missed a change); rebuilding it",
                       CacheWarning, stacklevel=4)
         return False
@@ -386,7 +386,7 @@ class SymbolicSensor(SensorModel):
                 record = _cache.function_record(fn)
                 if record is not None:
                     compiled.payload["free"][channel] = record
-                    _cache.store_entry(self.name, compiled.key, compiled.payload)
+                    _cache.store_entry(self.name, compiled.key, compiled.payload)  # type: ignore[arg-type]  # a payload has a key
         return compiled.free[channel]
 
     def _bind(self, values: dict[str, float | int]) -> SymbolicBound:
@@ -401,6 +401,8 @@ class SymbolicBound(BoundSensor):
     Both evaluate identical expressions; they may differ in the last bit
     where numpy's and the C library's transcendental functions differ.
     """
+
+    model: SymbolicSensor
 
     def __init__(self, model: SymbolicSensor, params: Mapping[str, float | int]):
         super().__init__(model, params)

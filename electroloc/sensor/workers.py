@@ -79,7 +79,7 @@ def run_tasks(tasks: Iterable[tuple[Callable, tuple]], workers: int) -> Iterator
     selector = selectors.DefaultSelector()
     try:
         for proc in procs:
-            selector.register(proc.stdout, selectors.EVENT_READ, proc)
+            selector.register(proc.stdout, selectors.EVENT_READ, proc)  # type: ignore[arg-type]  # a PIPE: never None
             if pending:
                 index, task = pending.pop(0)
                 _send(proc.stdin, task)
@@ -105,7 +105,7 @@ def run_tasks(tasks: Iterable[tuple[Callable, tuple]], workers: int) -> Iterator
         selector.close()
         for proc in procs:
             try:
-                proc.stdin.close()
+                proc.stdin.close()  # type: ignore[union-attr]  # a PIPE: never None
             except OSError:
                 pass
         for proc in procs:

@@ -99,7 +99,7 @@ class LocalProcesses:
             raise ElectrolocError(f"--workers: must be an integer >= 1, got {workers!r}")
         self.workers = workers
         self.retries = retries
-        self._pool = None
+        self._pool: Any = None  # a ProcessPoolExecutor while one runs
 
     def _new_pool(self):
         import multiprocessing

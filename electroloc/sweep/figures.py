@@ -16,7 +16,7 @@ state; every function takes ``ax=``.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -44,7 +44,7 @@ def default_figures(result: SweepResult) -> list[FigureSpec]:
     return [FigureSpec(axes[0].name, None, DEFAULT_METRICS)]
 
 
-def map_values(result: SweepResult, metric: str, x: str, y: str | None, fixed: dict | None = None,
+def map_values(result: SweepResult, metric: str, x: str, y: str | None, fixed: Mapping[str, Any] | None = None,
                reduce: str = "mean") -> np.ndarray:
     """``metric`` over ``(x[, y], observer, start)``: the other axes fixed at a value or reduced.
 
@@ -132,7 +132,7 @@ def heatmap_figure(result: SweepResult, spec: FigureSpec, metric: str, ax=None):
     """
     values = map_values(result, metric, spec.x, spec.y, spec.fixed, spec.reduce)  # (x, y, observer, start)
     n_obs, n_starts = values.shape[2], values.shape[3]
-    xa, ya = result.spec.axis(spec.x), result.spec.axis(spec.y)
+    xa, ya = result.spec.axis(spec.x), result.spec.axis(spec.y)  # type: ignore[arg-type]  # a heat map has a y
 
     def make():
         fig = new_figure(PAGE_WIDTH, 0.5 + 2.1 * n_obs)

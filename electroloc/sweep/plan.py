@@ -186,7 +186,7 @@ def plan_sweep(spec: SweepSpec, check_domain: bool = True) -> SweepPlan:
         except ElectrolocError as exc:
             raise ScenarioError(spec.path, f"cell {index} of {n_cells}", f"({label}) {exc}") from None
         cells.append(Cell(index, tuple(position), changes, sc, label))
-    units = []
+    units: list[Unit] = []
     for cell in cells:
         for name in observers:
             spec_o = next(o for o in cell.scenario.observers if o.name == name)

@@ -189,7 +189,7 @@ def reduce_array(values: np.ndarray, axes: Sequence[int], how: str) -> np.ndarra
     """``values`` reduced over ``axes`` by ``mean``, ``min``, ``max`` or ``median``, ignoring NaN."""
     if not axes:
         return values
-    funcs = {"mean": np.nanmean, "min": np.nanmin, "max": np.nanmax, "median": np.nanmedian}
+    funcs: dict[str, Any] = {"mean": np.nanmean, "min": np.nanmin, "max": np.nanmax, "median": np.nanmedian}
     import warnings
 
     with warnings.catch_warnings():

@@ -86,7 +86,7 @@ def run_sweep(
     expected = [t.n_runs * steps[t.unit] for t in tasks]
     total = sum(expected)
     cells_todo = {u.cell.index for u in todo}
-    units_left_in_cell = defaultdict(int)
+    units_left_in_cell: defaultdict[int, int] = defaultdict(int)
     for u in todo:
         units_left_in_cell[u.cell.index] += 1
     n_obs = len(plan.observers)

@@ -260,7 +260,7 @@ def _axis(file: str, i: int, entry: Any) -> Axis:
     if r.has("key") == r.has("keys"):
         raise r.error(None, "give either 'key' (one key path) or 'keys' (several that take the same value)")
     if r.has("key"):
-        keys = (string(file, r.key("key"), r.raw("key"), Key("key", "string")),)
+        keys: tuple[str, ...] = (string(file, r.key("key"), r.raw("key"), Key("key", "string")),)
     else:
         raw_keys = r.raw("keys")
         if not isinstance(raw_keys, list) or not raw_keys:

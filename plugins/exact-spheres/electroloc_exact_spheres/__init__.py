@@ -20,10 +20,14 @@ the tail through its right hemisphere minus its left one; positive
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from electroloc import NumericSensor, ParameterSpec
+
+if TYPE_CHECKING:
+    from electroloc.physics import DipoleCurrents
 
 __all__ = ["FourHemispheresExact", "TwoSpheresExact"]
 
@@ -48,10 +52,11 @@ class _ExactSpheres(NumericSensor):
     def forward(self, d, alpha, params):
         from electroloc.physics import dipole_currents_converged
 
-        physical = {k: float(params[k]) for k in ("conductivity", "tension", "radius", "spacing", "wall_reflection")}
+        physical: dict[str, Any] = {k: float(params[k])
+                                    for k in ("conductivity", "tension", "radius", "spacing", "wall_reflection")}
         values = np.empty((len(d), 3))
         errors = np.empty((len(d), 3))
-        solved: dict[tuple[float, float], tuple] = {}
+        solved: dict[tuple[float, float], DipoleCurrents] = {}
         for i, (di, ai) in enumerate(zip(np.asarray(d, float), np.asarray(alpha, float))):
             # Mirror symmetry: (d, -alpha) is (d, alpha) reflected through the
             # plane of the wall normal and the vertical, which swaps left and
