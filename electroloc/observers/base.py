@@ -409,7 +409,7 @@ def run_filter(
                 if live.any():
                     moving = live & (k > start)
                     new = filt.predict(state, k - 1).select(moving, state) if moving.any() else state
-                    yk = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
+                    yk: list[Any] = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
                     missing = np.isnan(y[k]).any(axis=-1)
                     if np.all(missing):
                         pass  # no measurement at this sample: predict through

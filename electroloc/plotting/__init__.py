@@ -101,7 +101,8 @@ def style_context() -> Iterator[None]:
     """The house style (:data:`STYLE`) for the duration of a ``with`` block only."""
     import matplotlib
 
-    with matplotlib.rc_context(STYLE):  # type: ignore[arg-type]  # the stubs type the keys as literals
+    # matplotlib >= 3.8 types the keys as literals; 3.7 has no types (hence unused-ignore).
+    with matplotlib.rc_context(STYLE):  # type: ignore[arg-type, unused-ignore]
         yield
 
 

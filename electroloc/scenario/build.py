@@ -298,7 +298,7 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
         own = {s.key: s for s in model.own_parameters()}
         pr = sp_r.sub(model_name)
         pr.check_keys(list(own) or ["(none: this model has no parameters of its own)"])
-        values = {}
+        values: dict[str, Any] = {}  # the name is reused below for the observability settings
         for key, pspec in own.items():
             if pr.has(key):
                 try:

@@ -162,7 +162,7 @@ def heatmap_figure(result: SweepResult, spec: FigureSpec, metric: str, ax=None):
         for s in range(n_starts):
             a = axes[o * n_starts + s]
             grid = np.ma.masked_invalid(values[:, :, o, s].T)  # rows: y, columns: x
-            kwargs = {"norm": norm} if norm is not None else {"vmin": vmin, "vmax": vmax}
+            kwargs: dict[str, Any] = {"norm": norm} if norm is not None else {"vmin": vmin, "vmax": vmax}
             mesh = a.pcolormesh(np.arange(len(xa) + 1) - 0.5, np.arange(len(ya) + 1) - 0.5, grid, cmap=cmap,
                                 shading="flat", **kwargs)
             a.grid(False)
