@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import os
 import signal
-import sys
 from pathlib import Path
 
 import click
@@ -47,7 +46,8 @@ class _Group(click.Group):
         except MemoryError:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            click.echo("electroloc: error: out of memory; use fewer --runs, a shorter duration or a larger dt", err=True)
+            click.echo("electroloc: error: out of memory; use fewer --runs, a shorter duration or a larger dt",
+                       err=True)
             ctx.exit(2)
 
 
@@ -187,10 +187,11 @@ def load_scenarios(paths):
         from .provenance import scenario_inputs
 
         claim.add_inputs(scenario_inputs(scenarios))
-    seen = {}
+    seen: dict[str, str] = {}
     for sc in scenarios:
         if sc.name in seen:
-            raise ScenarioError(sc.path, "name", f"'{sc.name}' is also the name of {seen[sc.name]}; output folders would clash")
+            raise ScenarioError(sc.path, "name",
+                                f"'{sc.name}' is also the name of {seen[sc.name]}; output folders would clash")
         seen[sc.name] = sc.path
     return scenarios
 
@@ -286,9 +287,8 @@ def simulate(scenarios, out: Path, force: bool, figure_format: str = "png", tabl
     rerun` replays it).
     """
     from .outputs import write_simulations
-    from .simulate import simulate as run
-
     from .resources import estimate_simulate
+    from .simulate import simulate as run
 
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios)
@@ -336,7 +336,8 @@ def observe(scenarios, out: Path, observers, force: bool, runs: int | None = Non
     parquet). Figures are written in --figure-format, or not at all with
     --no-figures. OUT/run.json records how (`electroloc rerun` replays it).
     """
-    from .observe import check_observer_names, observe as run_observers
+    from .observe import check_observer_names
+    from .observe import observe as run_observers
     from .outputs import write_observations
     from .simulate import simulate as run
 
@@ -490,7 +491,8 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
             raise ElectrolocError(f"--observer: {config} declares no observer {shown(unknown[0])}")
     if sensor is None:
         if len(sensors) > 1:
-            raise ElectrolocError(f"--sensor: {config}'s observers use {', '.join(sensors)}; say which one the log holds")
+            raise ElectrolocError(f"--sensor: {config}'s observers use {', '.join(sensors)}; "
+                                  "say which one the log holds")
         sensor = sensors[0]
     elif sensor not in sensors:
         raise ElectrolocError(f"--sensor: no observer of {config} uses {shown(sensor)}")
@@ -525,7 +527,8 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
 @force_option
 @figure_format_option
 @_with_table_progress
-def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: bool, figure_format: str = "png") -> None:
+def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: bool,
+              figure_format: str = "png") -> None:
     """Fit a sensor's calibration from a log with known geometry (truth columns d, alpha).
 
     Fits by weighted least squares the chosen unknowns (a gain and an
@@ -592,9 +595,8 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
     and .png.
     """
     from .outputs import write_validation
-    from .validate import error_along, error_map
-
     from .resources import estimate_simulate
+    from .validate import ErrorMap, TrajectoryErrors, error_along, error_map
 
     _claim_out(out, force, scenarios)
     loaded = load_scenarios(scenarios) if scenarios else []
@@ -628,7 +630,8 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
                                           "(e.g. two-spheres-exact) or a truth model in the scenario")
                 values = {**sc.sensor_params(judged), **sc.sensor_params(ref)}
                 pairs.append((sc, sensor, judged, ref, values, dict(sc.noise)))
-    maps, along = [], []
+    maps: list[ErrorMap] = []
+    along: list[TrajectoryErrors] = []
     done = set()
     for sc, sensor, judged, ref, values, sig in pairs:
         key = (judged, ref, tuple(sorted(values.items())))
@@ -792,4 +795,4 @@ def run() -> None:
 
 
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(run())
+    run()  # exits: click's main() ends the process with the command's status

@@ -30,9 +30,10 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -112,7 +113,7 @@ class Log:
 
         if self.y.ndim != 2:
             raise ValueError("a batch log has no single table; select a run first")
-        cols = {"t": self.t, "V": self.V, "psi_dot": self.psi_dot}
+        cols: dict[str, Any] = {"t": self.t, "V": self.V, "psi_dot": self.psi_dot}
         cols.update({c: self.y[:, j] for j, c in enumerate(self.channels)})
         if self.has_truth:
             cols.update({"d": self.d, "alpha": self.alpha})

@@ -38,8 +38,8 @@ below its chi-square band (over-cautious), as it should.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -55,8 +55,8 @@ from .simulate import Simulation, measured_inputs, noise_sigmas, sensor_rng
 
 __all__ = [
     "CONSISTENCY_COLUMNS", "MONTECARLO_COLUMNS", "TABLE2_MC_COLUMNS", "MonteCarloRun", "MonteCarloStudy",
-    "consistency_table", "experiment_bound", "monte_carlo", "montecarlo_table", "noise_realisations", "runs_table", "step_costs",
-    "table2_mc",
+    "consistency_table", "experiment_bound", "monte_carlo", "montecarlo_table", "noise_realisations", "runs_table",
+    "step_costs", "table2_mc",
 ]
 
 MONTECARLO_COLUMNS = (
@@ -207,7 +207,10 @@ class _StepSummary:
 
 
 def truth_sensor(scenario: Scenario, sensor: str):
-    """The data-generating model of ``sensor``: its truth model, on the sensor's channels, through the instrument's response."""
+    """The data-generating model of ``sensor``.
+
+    Its truth model, on the sensor's channels, through the instrument's response.
+    """
     from .plugins import load_sensor
     from .sensor import ResponseBound, SubsetBound
 
@@ -372,8 +375,8 @@ def monte_carlo(
         for spec in (s for s in specs if s.sensor == sensor):
             batches[spec.name] = _observer_batches(simulation, spec, log, keep_runs, on_step, bands)
         del y, log
-    runs = tuple(run for spec in specs for run in batches[spec.name])
-    return MonteCarloStudy(simulation, int(n_runs), runs)
+    study_runs = tuple(run for spec in specs for run in batches[spec.name])
+    return MonteCarloStudy(simulation, int(n_runs), study_runs)
 
 
 def total_steps(scenario: Scenario, names: Iterable[str] | None = None) -> int:
@@ -433,7 +436,8 @@ def step_costs(
         # Drawing the realisations (before the sensor's first sample): per run
         # it costs the same whatever N, so a few runs measure it.
         few = min(int(n_runs), 32)
-        setup = _median_time(lambda: noise_realisations(sc, sensor, clean, range(few)), clock) * n_runs / few
+        # The closures timed here run at once, in this iteration (B023 cannot see that).
+        setup = _median_time(lambda: noise_realisations(sc, sensor, clean, range(few)), clock) * n_runs / few  # noqa: B023
         # The nominal log: it carries the truth's free values, which an observer
         # with free_value 'truth' compares with (the scenario alone does not).
         log = simulation.log(sensor)
@@ -454,8 +458,8 @@ def step_costs(
                 start = np.full(n_runs, first, dtype=np.int64)
 
                 def pilot():
-                    summary = _StepSummary(sc, tr.d[k0:k0 + k], tr.alpha[k0:k0 + k], n_runs, m, None)
-                    run_filter(filt, y, x0, P0, start, callback=summary, keep=keep_runs)
+                    summary = _StepSummary(sc, tr.d[k0:k0 + k], tr.alpha[k0:k0 + k], n_runs, m, None)  # noqa: B023
+                    run_filter(filt, y, x0, P0, start, callback=summary, keep=keep_runs)  # noqa: B023
 
                 if label == "active":  # untimed: the first call of a filter and its summaries pays one-off costs
                     summary = _StepSummary(sc, tr.d[k0:k0 + 2], tr.alpha[k0:k0 + 2], n_runs, m, None)

@@ -8,8 +8,8 @@ and the noisy channels), exactly as on a recorded log.
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
@@ -18,12 +18,12 @@ from .errors import ElectrolocError, shown
 from .estimate import Estimation, ObserverRun, build_filter, detection_start, estimate
 from .estimate import estimates_table as _estimates_table
 from .logs import Log
-from .motion import wrap_angle
 from .scenario import Scenario
 from .simulate import Simulation
 
 TABLE2_COLUMNS = (
-    "test", "observer", "init", "detection_time", "convergence_time", "convergence_distance", "converged_to", "diverged",
+    "test", "observer", "init", "detection_time", "convergence_time", "convergence_distance", "converged_to",
+    "diverged",
 )
 
 
@@ -121,7 +121,7 @@ def _log_of(obj, name: str) -> Log:
     return obj.log if isinstance(obj, Estimation) else obj.log_of(name)
 
 
-def estimates_table_of(observations: Sequence) -> "object":
+def estimates_table_of(observations: Sequence) -> object:
     """``estimates.csv`` of observations or estimations, rows by observer, initial estimate, time."""
     ests = []
     for obs in observations:
@@ -143,7 +143,7 @@ def run_metrics(observation, name: str) -> dict[str, np.ndarray]:
     res = run.result
     tol = sc.convergence
     healthy = res.active & ~res.diverged
-    d, alpha = log.d[:, None], log.alpha[:, None]
+    d, alpha = log.d[:, None], log.alpha[:, None]  # type: ignore[index]  # has_truth: both set
     d_hat, alpha_hat = res.x[..., 0], res.x[..., 1]
     ok = metrics.in_tolerance(d, alpha, d_hat, alpha_hat, tol.tol_d, tol.tol_alpha) & healthy
     ok_mirror = metrics.in_tolerance(d, alpha, d_hat, alpha_hat, tol.tol_d, tol.tol_alpha, mirror=True) & healthy
@@ -151,7 +151,7 @@ def run_metrics(observation, name: str) -> dict[str, np.ndarray]:
     return {
         "detection_time": metrics.detection_time(log.t, run.start),
         "convergence_time": metrics.convergence_time(log.t, run.start, index),
-        "convergence_distance": metrics.convergence_distance(log.d, index),
+        "convergence_distance": metrics.convergence_distance(log.d, index),  # type: ignore[arg-type]
         "converged_to": metrics.converged_to(ok[-1], ok_mirror[-1]),
         "diverged": res.diverged[-1].astype(int),
     }
@@ -186,7 +186,8 @@ def _cell(value, fmt: str = "{:.2f}") -> str:
 def table2_markdown(table, observations: Sequence[Observation]) -> str:
     """Table II in Markdown, each row beside the paper's values (``paper_reference``)."""
     refs = {obs.scenario.name: obs.scenario.paper_reference for obs in observations}
-    inits = {(obs.scenario.name, name): run.spec.initial_estimates for obs in observations for name, run in obs.runs.items()}
+    inits = {(obs.scenario.name, name): run.spec.initial_estimates
+             for obs in observations for name, run in obs.runs.items()}
     lines = [
         "# Table II: convergence time and wall distance",
         "",
@@ -210,7 +211,7 @@ def table2_markdown(table, observations: Sequence[Observation]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def estimates_table(observation) -> "object":
+def estimates_table(observation) -> object:
     """``estimates.csv`` of one observation (or estimation) as a DataFrame."""
     return estimates_table_of([observation])
 

@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import re
 import warnings
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable, Iterable
+from typing import TYPE_CHECKING, Any
 
 from .errors import PluginError
 
@@ -63,7 +64,7 @@ class PluginInfo:
 _CACHE: dict[str, dict[str, PluginInfo]] = {}
 
 #: Replaceable in tests: returns the entry points of a group.
-def _installed_entry_points(group: str) -> Iterable["metadata.EntryPoint"]:
+def _installed_entry_points(group: str) -> Iterable[metadata.EntryPoint]:
     # importlib.metadata costs ~40 ms to import: only when plugins are needed,
     # not for `electroloc --help`.
     from importlib import metadata
@@ -71,7 +72,7 @@ def _installed_entry_points(group: str) -> Iterable["metadata.EntryPoint"]:
     return metadata.entry_points(group=group)
 
 
-_entry_points: Callable[[str], Iterable["metadata.EntryPoint"]] = _installed_entry_points
+_entry_points: Callable[[str], Iterable[metadata.EntryPoint]] = _installed_entry_points
 
 
 def _validate(group: str, name: str, obj: Any) -> None:
@@ -102,16 +103,16 @@ def _validate(group: str, name: str, obj: Any) -> None:
 
         if not (isinstance(obj, type) and issubclass(obj, BatchFilter)):
             raise TypeError(f"{obj!r} is not a BatchFilter subclass")
-        missing = [m for m in ("predict", "update") if getattr(obj, m) is getattr(BatchFilter, m)]
-        if missing:
-            raise TypeError(f"does not define {', '.join(missing)}()")
+        undefined = [m for m in ("predict", "update") if getattr(obj, m) is getattr(BatchFilter, m)]
+        if undefined:
+            raise TypeError(f"does not define {', '.join(undefined)}()")
         if not _SAFE_NAME.match(name):
             raise TypeError(f"filter name {name!r} is not a plain name")
     elif not isinstance(obj, type):
         raise TypeError(f"{obj!r} is not a class")
 
 
-def _load_guarded(ep: "metadata.EntryPoint") -> Any:
+def _load_guarded(ep: metadata.EntryPoint) -> Any:
     """``ep.load()``; any failure, ``SystemExit`` included, becomes an ordinary exception."""
     try:
         return ep.load()
@@ -239,11 +240,12 @@ def load_sensor(name: str):
         cls = info.obj
 
         class _Probe:  # what guarded() needs to name the plugin before an instance exists
-            pass
+            name: str
+            distribution: str
 
         probe = _Probe()
         probe.name, probe.distribution = info.name, info.distribution
-        model = guarded(probe, "__init__()", cls)
+        model = guarded(probe, "__init__()", cls)  # type: ignore[arg-type]  # guarded() reads these two only
         model.distribution, model.version = info.distribution, info.version
         _INSTANCES[name] = model
     return _INSTANCES[name]

@@ -43,9 +43,10 @@ import shutil
 import signal
 import tempfile
 import time
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable, Iterator, Mapping
+from typing import Any
 
 from .errors import OutputError
 from .interrupts import Interrupted, shielded
@@ -53,7 +54,7 @@ from .interrupts import Interrupted, shielded
 try:  # POSIX; elsewhere runs are not locked against each other
     import fcntl
 except ImportError:  # pragma: no cover
-    fcntl = None
+    fcntl = None  # type: ignore[assignment]
 
 #: Written into every output folder, so that --force replaces only folders
 #: electroloc wrote (never, say, a home folder named by mistake).
@@ -191,7 +192,7 @@ def _is_ours(path: str) -> bool:
 
 def _size(path: str) -> int:
     total = 0
-    for root, dirs, files in os.walk(path):
+    for root, _dirs, files in os.walk(path):
         for name in files:
             with contextlib.suppress(OSError):
                 total += os.lstat(os.path.join(root, name)).st_size
@@ -214,7 +215,7 @@ def _clean_name(parent: Path, name: str, found: list[tuple[str, str, float]], re
             olds = olds[1:]
         except OSError as exc:
             report(f"could not restore {final} from {olds[0][0]}: {exc.strerror or exc}")
-    for path, kind, _ in rest + olds:
+    for path, _kind, _ in rest + olds:
         if not _is_ours(path):
             report(f"left {path} alone: it is named like an electroloc staging folder but has no {MARKER}")
             continue

@@ -11,8 +11,9 @@ from __future__ import annotations
 
 import os
 import zlib
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Mapping
+from typing import Any
 
 import numpy as np
 
@@ -92,8 +93,9 @@ class Simulation:
         m = self.measurements[sensor]
         tr = self.trajectory
         meta = {"truth_model": m.model, "distribution": m.distribution, "version": m.version}
+        # simulate() sets both measured inputs.
         return Log(sensor, m.channels, tr.t,
-                   self.V_measured if V is None else V, self.psi_dot_measured if psi_dot is None else psi_dot,
+                   self.V_measured if V is None else V, self.psi_dot_measured if psi_dot is None else psi_dot,  # type: ignore[arg-type]
                    m.noisy if y is None else y, tr.d, tr.alpha, m.free_values, None, meta)
 
 
@@ -153,7 +155,8 @@ def check_domain(scenario: Scenario, trajectory: Trajectory, sensor: str) -> Non
     if bad.size:
         k = int(bad[0])
         raise DomainError(
-            f"{scenario.path}: the trajectory leaves the validity domain of '{spec.model}' at t = {trajectory.t[k]:.4g} s "
+            f"{scenario.path}: the trajectory leaves the validity domain of '{spec.model}' "
+            f"at t = {trajectory.t[k]:.4g} s "
             f"(d = {trajectory.d[k]:.4g} m, alpha = {trajectory.alpha[k]:.4g} rad): {bound.domain_reason()}; "
             "shorten 'duration' or change the inputs"
         )
@@ -171,7 +174,7 @@ def clean_measurements(scenario: Scenario, trajectory: Trajectory, sensor: str) 
     return spec.response.apply(values), spec.response.apply(free)
 
 
-def simulate(scenario: "Scenario | str | os.PathLike[str]") -> Simulation:
+def simulate(scenario: Scenario | str | os.PathLike[str]) -> Simulation:
     """Integrate eq. (8) under the true inputs and measure every sensor the scenario observes.
 
     Parameters
@@ -221,7 +224,7 @@ def trajectory_table(trajectory: Trajectory, simulation: Simulation | None = Non
     """
     import pandas as pd
 
-    cols = {
+    cols: dict[str, Any] = {
         "t": trajectory.t, "x": trajectory.x, "y": trajectory.y, "psi": trajectory.psi,
         "d": trajectory.d, "alpha": trajectory.alpha, "V": trajectory.V, "psi_dot": trajectory.psi_dot,
     }

@@ -48,7 +48,7 @@ INPUTS: tuple[str, ...] = ("V", "psi_dot")
 DIVISIONS = 12
 
 
-def locomotion_field(s) -> "sympy.Matrix":
+def locomotion_field(s) -> sympy.Matrix:
     """Eq. (10): ``f(X, U) = [-V cos(alpha), psi_dot]`` as a sympy column (m/s, rad/s).
 
     Parameters
@@ -61,7 +61,7 @@ def locomotion_field(s) -> "sympy.Matrix":
     return sp.Matrix([-s.V * sp.cos(s.alpha), s.psi_dot])
 
 
-def input_symbols(s) -> dict[str, "sympy.Symbol"]:
+def input_symbols(s) -> dict[str, sympy.Symbol]:
     """The input symbols of eq. (10) by name (``V`` in m/s, ``psi_dot`` in rad/s)."""
     return {"V": s.V, "psi_dot": s.psi_dot}
 
@@ -91,7 +91,7 @@ class StateMap:
             return f"alpha -> {shift} - alpha" if shift else "alpha -> -alpha"
         return f"alpha -> alpha + {shift}"
 
-    def symbolic(self, alpha: "sympy.Symbol") -> "sympy.Expr":
+    def symbolic(self, alpha: sympy.Symbol) -> sympy.Expr:
         """The image of ``alpha`` as a sympy expression."""
         import sympy as sp
 
@@ -143,7 +143,7 @@ class Symmetry:
         return " and ".join(f"{u} == 0" for u in self.required_zero)
 
 
-def _screen_points(model: "SensorModel", n: int = 4) -> list[tuple[float, ...]]:
+def _screen_points(model: SensorModel, n: int = 4) -> list[tuple[float, ...]]:
     """Generic numeric points ``(d, alpha, *params)`` inside the model's domain.
 
     Used only to reject non-invariant maps fast; invariance is proved
@@ -151,7 +151,7 @@ def _screen_points(model: "SensorModel", n: int = 4) -> list[tuple[float, ...]]:
     no unit), from a fixed seed so the screen is reproducible.
     """
     rng = np.random.default_rng(20240604)
-    points = []
+    points: list[tuple[float, ...]] = []
     while len(points) < n:
         p = {
             "conductivity": rng.uniform(0.003, 0.3),
@@ -163,14 +163,14 @@ def _screen_points(model: "SensorModel", n: int = 4) -> list[tuple[float, ...]]:
         d = p["spacing"] / 2 + p["radius"] + rng.uniform(0.2, 2.0)
         alpha = rng.uniform(-np.pi, np.pi)
         if float(model.margin(d, alpha, p)) > 0:
-            points.append((d, alpha, *model.parameter_values(p)))
+            points.append((d, alpha, *model.parameter_values(p)))  # type: ignore[attr-defined]  # callers check the symbolic capability
     return points
 
 
-_CACHE: "weakref.WeakKeyDictionary[Any, tuple[Symmetry, ...]]" = weakref.WeakKeyDictionary()
+_CACHE: weakref.WeakKeyDictionary[Any, tuple[Symmetry, ...]] = weakref.WeakKeyDictionary()
 
 
-def find_symmetries(model: "SensorModel", divisions: int = DIVISIONS) -> tuple[Symmetry, ...]:
+def find_symmetries(model: SensorModel, divisions: int = DIVISIONS) -> tuple[Symmetry, ...]:
     """The candidate maps under which ``model`` is invariant, with their input conditions.
 
     Parameters
@@ -201,8 +201,8 @@ def find_symmetries(model: "SensorModel", divisions: int = DIVISIONS) -> tuple[S
     if cached is not None and divisions == DIVISIONS:
         return cached
     s = symbols()
-    channels = [model.symbolic[c] for c in model.channels]
-    args = (*s.state, *model.parameter_symbols())
+    channels = [model.symbolic[c] for c in model.channels]  # type: ignore[attr-defined]  # callers check the symbolic capability
+    args = (*s.state, *model.parameter_symbols())  # type: ignore[attr-defined]  # callers check the symbolic capability
     g_fn = sp.lambdify(args, channels, modules="numpy")
     points = _screen_points(model)
     f = locomotion_field(s)
@@ -252,7 +252,8 @@ def zero_mask(n: int, values: dict[str, np.ndarray], required: tuple[str, ...], 
     return mask
 
 
-def zero_runs(t: np.ndarray, values: dict[str, np.ndarray], required: tuple[str, ...], rel_tol: float = 1e-12) -> list[tuple[int, int]]:
+def zero_runs(t: np.ndarray, values: dict[str, np.ndarray], required: tuple[str, ...],
+              rel_tol: float = 1e-12) -> list[tuple[int, int]]:
     """Maximal runs of samples where every required input is zero.
 
     Parameters

@@ -10,7 +10,6 @@ never together.
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -19,12 +18,12 @@ import yaml
 from click.testing import CliRunner
 
 import electroloc
+from _tiny import PHYS, TINY_YAML, eq6, use_exact_cache
 from electroloc import ElectrolocError, ScenarioError
 from electroloc.calibration import apply_calibration, calibrate, read_calibration, write_calibration
 from electroloc.cli import main
 from electroloc.logs import write_log
 from electroloc.scenario import load_config, override
-from _tiny import PHYS, TINY_YAML, eq6, use_exact_cache
 
 GAIN, OFFSET = 1.02, 2e-7
 LOG = f"""
@@ -145,7 +144,8 @@ def test_on_exact_physics_eq6_absorbs_its_wall_error_in_the_gain(monkeypatch, tm
     # ... and the file keeps the table's grid: applied without it, it is another parameter set.
     write_calibration(cal, tmp_path / "cal.yaml")
     model = electroloc.load_sensor("two-spheres-exact")
-    with pytest.raises(ScenarioError, match=r"made with solver_tolerance = 1e-06, this observer has 1e-08: it belongs to another parameter set"):
+    with pytest.raises(ScenarioError, match=r"made with solver_tolerance = 1e-06, this observer has 1e-08: "
+                                            r"it belongs to another parameter set"):
         apply_calibration(tmp_path / "cal.yaml", "two-spheres-exact", model, PHYS | {"wall_reflection": 1.0}, {},
                           "observers[0].calibration", "cfg.yaml")
     params, response = apply_calibration(tmp_path / "cal.yaml", "two-spheres-exact", model,

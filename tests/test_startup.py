@@ -56,7 +56,7 @@ def test_unknown_package_attribute_is_an_attribute_error():
     import electroloc
 
     with pytest.raises(AttributeError, match="no attribute 'no_such_name'"):
-        electroloc.no_such_name
+        electroloc.no_such_name  # noqa: B018 - the attribute read is the test
 
 
 # ------------------------------------------------------------------ --no-figures
@@ -79,7 +79,8 @@ def test_no_figures_writes_the_tables_only(tmp_path, command, tables):
     assert written == tables
     # The same command with figures writes the same tables, plus figures.
     full = tmp_path / "full"
-    res = CliRunner().invoke(main, [command[0], str(SCENARIOS / "perpendicular.yaml"), *command[1:], "--out", str(full)])
+    res = CliRunner().invoke(main, [command[0], str(SCENARIOS / "perpendicular.yaml"), *command[1:],
+                                    "--out", str(full)])
     assert res.exit_code == 0, res.output
     for name in tables:
         assert (out / name).read_bytes() == (full / name).read_bytes(), name

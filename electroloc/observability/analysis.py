@@ -50,7 +50,7 @@ class ObserverObservability:
 
     observer: str
     sensor: str
-    lie: LieMatrix
+    lie: LieMatrix | None  # None for a numeric model (no Lie derivatives)
     ranks: RankResult
     rank_exact: np.ndarray  # float, NaN where no exact check was done
     fisher: FisherResult
@@ -78,11 +78,11 @@ class ObservabilityResult:
     trajectory: Trajectory
     observers: tuple[ObserverObservability, ...]
 
-    def to_frame(self) -> "pd.DataFrame":
+    def to_frame(self) -> pd.DataFrame:
         """``observability.csv``: rank, singular values and Fisher information per sample and observer."""
         return self.table()
 
-    def table(self) -> "pd.DataFrame":
+    def table(self) -> pd.DataFrame:
         """``observability.csv``: one row per observer and sample."""
         import pandas as pd
 
@@ -115,14 +115,14 @@ class ObservabilityResult:
         }
         return pd.DataFrame(data, columns=list(OBSERVABILITY_COLUMNS), copy=False)
 
-    def pairs_table(self) -> "pd.DataFrame":
+    def pairs_table(self) -> pd.DataFrame:
         """``indistinguishable.csv``: one row per pair."""
         import pandas as pd
 
         rows = [p.__dict__ for ob in self.observers for p in ob.pairs]
         return pd.DataFrame(rows, columns=list(PAIR_COLUMNS))
 
-    def summary(self) -> "pd.DataFrame":
+    def summary(self) -> pd.DataFrame:
         """Rows of ``observability_summary.csv`` for this scenario."""
         import pandas as pd
 
@@ -172,7 +172,7 @@ def practical_observability(fisher: FisherResult, d: np.ndarray) -> dict[str, fl
     }
 
 
-def settings_for(scenario: "Scenario", order: int | None = None) -> "ObservabilitySettings":
+def settings_for(scenario: Scenario, order: int | None = None) -> ObservabilitySettings:
     """The scenario's observability settings with an optional ``order`` override.
 
     Raises
@@ -189,7 +189,7 @@ def settings_for(scenario: "Scenario", order: int | None = None) -> "Observabili
     settings = scenario.observability
     if order is None:
         return settings
-    most = int(block("observability")["order"].maximum)
+    most = int(block("observability")["order"].maximum)  # type: ignore[arg-type]  # the schema sets it
     if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or not 1 <= order <= most:
         raise ScenarioError(scenario.path, "observability.order",
                             f"the --order override must be an integer from 1 to {most} (the documented maximum), "
@@ -198,7 +198,8 @@ def settings_for(scenario: "Scenario", order: int | None = None) -> "Observabili
 
 
 
-def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", trajectory: Trajectory, observer) -> ObserverObservability:
+def analyse_observer(scenario: Scenario, settings: ObservabilitySettings, trajectory: Trajectory,
+                     observer) -> ObserverObservability:
     """Run the three analyses for one observer (see the module docstring).
 
     Parameters
@@ -239,7 +240,7 @@ def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", tr
         k_pi = np.round(trajectory.alpha / np.pi)
         on_axis = np.abs(trajectory.alpha - k_pi * np.pi) <= 1e-12
         still = np.ones(len(t), dtype=bool)
-        for (name, k), values in u_all.items():
+        for (name, _k), values in u_all.items():
             if name == "psi_dot":
                 still &= values == 0.0
         structural = on_axis & still
@@ -278,7 +279,8 @@ def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", tr
                 path1 = paths.path(d1, a1)[:2]
             # The image starts at T(X1) and is driven by the same inputs.
             p2 = paths.path(float(d2), float(a2))
-            if not (np.all(model.bind(params).margin(p2[0], p2[1]) > 0) and np.all(model.bind(params).margin(path1[0], path1[1]) > 0)):
+            if not (np.all(model.bind(params).margin(p2[0], p2[1]) > 0)
+                    and np.all(model.bind(params).margin(path1[0], path1[1]) > 0)):
                 continue
             gap = output_gap(model, params, sigma, path1, p2[:2])
             pairs.append(Pair(observer.name, float(t[first]), float(t[last]), d1,
@@ -289,7 +291,9 @@ def analyse_observer(scenario: "Scenario", settings: "ObservabilitySettings", tr
     return ObserverObservability(observer.name, model.name, lie, ranks, rank_exact, fisher, symmetries, tuple(pairs))
 
 
-def analyse(scenario: "Scenario | str | os.PathLike[str]", order: int | None = None, trajectory: Trajectory | None = None) -> ObservabilityResult:
+def analyse(
+    scenario: Scenario | str | os.PathLike[str], order: int | None = None, trajectory: Trajectory | None = None
+) -> ObservabilityResult:
     """The observability analysis of every observer of a scenario.
 
     Parameters
@@ -332,5 +336,4 @@ def analyse(scenario: "Scenario | str | os.PathLike[str]", order: int | None = N
             by_sensor[ob.sensor] = analyse_observer(scenario, settings, trajectory, ob)
         done = by_sensor[ob.sensor]
         observers.append(replace(done, observer=ob.name, pairs=tuple(replace(p, observer=ob.name) for p in done.pairs)))
-    observers = tuple(observers)
-    return ObservabilityResult(scenario, settings, trajectory, observers)
+    return ObservabilityResult(scenario, settings, trajectory, tuple(observers))

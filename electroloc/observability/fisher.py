@@ -28,8 +28,9 @@ sum).
 
 from __future__ import annotations
 
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Callable, Mapping
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -120,7 +121,10 @@ def _blocks(
     n_samples: int, window_steps: int, fetch: Callable[[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]],
     refs: np.ndarray, rank_tol: float, block_windows: int | None = None,
 ) -> FisherResult:
-    """Run :func:`block_fim` over consecutive blocks; ``fetch(lo, hi)`` gives ``(hd, ha, transition)`` of samples ``lo..hi-1``."""
+    """Run :func:`block_fim` over consecutive blocks.
+
+    ``fetch(lo, hi)`` gives ``(hd, ha, transition)`` of samples ``lo..hi-1``.
+    """
     n = int(window_steps)
     out = [np.full(n_samples, np.nan) for _ in range(4)]
     for first, stop in _block_windows(n_samples, n, block_windows):
@@ -131,7 +135,9 @@ def _blocks(
     return FisherResult(*out)
 
 
-def _array_fetch(H: np.ndarray, transition: np.ndarray, sigma: np.ndarray):
+def _array_fetch(
+    H: np.ndarray, transition: np.ndarray, sigma: np.ndarray
+) -> Callable[[int, int], tuple[np.ndarray, np.ndarray, np.ndarray]]:
     H = np.asarray(H, dtype=np.float64)
     transition = np.asarray(transition, dtype=np.float64)
     sigma = np.asarray(sigma, dtype=np.float64)
@@ -198,7 +204,7 @@ def fisher_information(
 
 
 def fisher_along(
-    model: "SensorModel", params: Mapping[str, float], trajectory: Trajectory, steps: StepInputs, dt: float,
+    model: SensorModel, params: Mapping[str, float], trajectory: Trajectory, steps: StepInputs, dt: float,
     sigma: np.ndarray, window_steps: int, refs: np.ndarray, rank_tol: float, block_windows: int | None = None,
 ) -> FisherResult:
     """:func:`fisher_information` along a trajectory, with the Jacobians and transitions made block by block.

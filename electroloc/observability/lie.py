@@ -6,8 +6,9 @@ See :mod:`electroloc.observability` for the method.
 from __future__ import annotations
 
 import weakref
+from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -57,7 +58,8 @@ class LieMatrix:
         """Number of rows, ``(order + 1) * len(channels)``."""
         return int(self.matrix.shape[0])
 
-    def evaluate(self, d: Any, alpha: Any, inputs: Mapping[tuple[str, int], Any], params: Mapping[str, float]) -> np.ndarray:
+    def evaluate(self, d: Any, alpha: Any, inputs: Mapping[tuple[str, int], Any],
+                 params: Mapping[str, float]) -> np.ndarray:
         """Evaluate ``O`` at many states at once.
 
         Parameters
@@ -89,7 +91,7 @@ class LieMatrix:
         return out.reshape(shape + (self.n_rows, 2))
 
 
-def derivative_symbol(name: str, k: int) -> "sympy.Symbol":
+def derivative_symbol(name: str, k: int) -> sympy.Symbol:
     """The symbol of the ``k``-th time derivative of input ``name`` (``k = 0``: the input)."""
     import sympy as sp
 
@@ -107,31 +109,31 @@ ISOTROPIC_RTOL = 1.0e-9
 #: compiled expressions' temporaries then take a fixed few MB, whatever its length.
 CHUNK = 8192
 
-_LIE_CACHE: "weakref.WeakKeyDictionary[Any, dict[int, LieMatrix]]" = weakref.WeakKeyDictionary()
+_LIE_CACHE: weakref.WeakKeyDictionary[Any, dict[int, LieMatrix]] = weakref.WeakKeyDictionary()
 
 
-def require_symbolic(model: "SensorModel", what: str) -> None:
+def require_symbolic(model: SensorModel, what: str) -> None:
     """Raise :class:`PluginError` unless ``model`` has the ``symbolic`` capability (needed by ``what``)."""
     if not model.supports("symbolic"):
         raise PluginError(f"sensor '{model.name}' is a numeric model: {what} needs a symbolic one "
                           "(sympy expressions); the Fisher information and the pair search work with either")
 
 
-def check_alpha_dependence(model: "SensorModel") -> None:
+def check_alpha_dependence(model: SensorModel) -> None:
     """Raise :class:`PluginError` unless some channel of ``model`` depends on ``alpha``."""
     from ..sensor import symbols
 
     require_symbolic(model, "the Lie-derivative rank")
 
     alpha = symbols().alpha
-    if not any(alpha in model.symbolic[c].free_symbols for c in model.channels):
+    if not any(alpha in model.symbolic[c].free_symbols for c in model.channels):  # type: ignore[attr-defined]  # symbolic: checked by require_symbolic
         raise PluginError(
             f"sensor '{model.name}': no channel depends on alpha, so the wall's angle is invisible "
             "to it and its observability cannot be analysed"
         )
 
 
-def lie_matrix(model: "SensorModel", order: int) -> LieMatrix:
+def lie_matrix(model: SensorModel, order: int) -> LieMatrix:
     """Build (once per model and order) the observability matrix from extended Lie derivatives.
 
     Parameters
@@ -166,7 +168,7 @@ def lie_matrix(model: "SensorModel", order: int) -> LieMatrix:
     s = symbols()
     x = sp.Matrix(s.state)
     f = locomotion_field(s)
-    g = sp.Matrix([model.symbolic[c] for c in model.channels])
+    g = sp.Matrix([model.symbolic[c] for c in model.channels])  # type: ignore[attr-defined]  # symbolic: checked by require_symbolic
     # L^k involves input derivatives up to order k - 1, so O needs up to order - 1.
     keys = [(name, k) for k in range(order) for name in INPUTS]
     usym = {key: derivative_symbol(*key) for key in keys}
@@ -180,13 +182,13 @@ def lie_matrix(model: "SensorModel", order: int) -> LieMatrix:
         levels.append(nxt)
     blocks = [level.jacobian(x) for level in levels]
     matrix = sp.Matrix.vstack(*blocks)
-    args = (*s.state, *(usym[key] for key in keys), *model.parameter_symbols())
+    args = (*s.state, *(usym[key] for key in keys), *model.parameter_symbols())  # type: ignore[attr-defined]  # symbolic: checked by require_symbolic
     entries = [matrix[i, j] for i in range(matrix.shape[0]) for j in range(2)]
     function = sp.lambdify(args, entries, modules="numpy", cse=True)
     m = len(model.channels)
     row_order = np.repeat(np.arange(order + 1), m)
     result = LieMatrix(model.name, order, tuple(model.channels), matrix, tuple(keys), row_order, function,
-                       model.parameter_values)
+                       model.parameter_values)  # type: ignore[attr-defined]  # symbolic: checked by require_symbolic
     per_model[order] = result
     return result
 
@@ -384,7 +386,8 @@ def rank_along(
     d = np.asarray(d, dtype=np.float64)
     alpha = np.asarray(alpha, dtype=np.float64)
     n = d.shape[0]
-    out = {name: np.empty(n, dtype=np.int64 if name == "rank" else np.float64) for name in RankResult.__dataclass_fields__}
+    out = {name: np.empty(n, dtype=np.int64 if name == "rank" else np.float64)
+           for name in RankResult.__dataclass_fields__}
     for start in range(0, n, max(1, int(chunk))):
         block = slice(start, min(n, start + max(1, int(chunk))))
         u = {key: np.broadcast_to(np.asarray(inputs[key], dtype=np.float64), (n,))[block] for key in lie.inputs}
@@ -394,7 +397,8 @@ def rank_along(
     return RankResult(**out)
 
 
-def input_derivatives(t: np.ndarray, V: np.ndarray, psi_dot: np.ndarray, max_order: int) -> dict[tuple[str, int], np.ndarray]:
+def input_derivatives(t: np.ndarray, V: np.ndarray, psi_dot: np.ndarray,
+                      max_order: int) -> dict[tuple[str, int], np.ndarray]:
     """The inputs and their time derivatives up to ``max_order`` at the samples ``t``.
 
     Derivatives are second-order finite differences (``numpy.gradient``),

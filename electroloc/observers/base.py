@@ -27,13 +27,15 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from typing import Any, Callable, ClassVar, Mapping
+from typing import Any, ClassVar
 
 import numpy as np
 
 from ..motion import TWO_PI, StepInputs, wrap_angle  # noqa: F401  (wrap_angle re-exported)
 from ..sensor import BoundSensor
+
 
 class FilterState:
     """The estimates and covariances of a batch of runs at one time.
@@ -72,7 +74,7 @@ class FilterState:
     def components(self) -> tuple:
         return (self.d, self.alpha, self.P_dd, self.P_da, self.P_aa, self.nis)
 
-    def select(self, mask: Any, other: "FilterState") -> "FilterState":
+    def select(self, mask: Any, other: FilterState) -> FilterState:
         """Runs where ``mask`` is true from ``self``, the others from ``other``."""
         if self.scalar:
             return self if mask else other
@@ -94,7 +96,7 @@ class FilterState:
         return finite & (self.P_dd > 0) & (self.P_aa > 0) & (det > 0)
 
     @classmethod
-    def from_arrays(cls, x0: np.ndarray, P0: np.ndarray, batch: bool = False) -> "FilterState":
+    def from_arrays(cls, x0: np.ndarray, P0: np.ndarray, batch: bool = False) -> FilterState:
         """A batch state from ``x0`` ``(N, 2)`` and ``P0`` ``(N, 2, 2)``; floats when ``N = 1``, unless ``batch``."""
         x0 = np.asarray(x0, dtype=np.float64)
         P0 = np.asarray(P0, dtype=np.float64)
@@ -244,7 +246,8 @@ class BatchFilter(ABC):
                 raise ValueError(f"{key}: must be finite, got {value}")
             out[key] = value
         if not 0.0 <= out["domain_margin"] <= MAX_DOMAIN_MARGIN:
-            raise ValueError(f"domain_margin: must be >= 0 and <= {MAX_DOMAIN_MARGIN:g} (m), got {out['domain_margin']:g}")
+            raise ValueError(f"domain_margin: must be >= 0 and <= {MAX_DOMAIN_MARGIN:g} (m), "
+                             f"got {out['domain_margin']:g}")
         return out
 
     # ------------------------------------------------------------ filter API
@@ -273,8 +276,8 @@ class BatchFilter(ABC):
         if isinstance(d, float):
             short = floor - self.sensor.margin_scalar(d, alpha)
             return d + short if short > 0 else d
-        short = floor - np.asarray(self.sensor.margin(d, alpha), dtype=np.float64)
-        return d + np.maximum(short, 0.0)
+        shortfall = floor - np.asarray(self.sensor.margin(d, alpha), dtype=np.float64)
+        return d + np.maximum(shortfall, 0.0)
 
 
 @dataclass
@@ -373,21 +376,22 @@ def run_filter(
     if scalar:
         rows = [[float(v) for v in row] for row in (y if y.ndim == 2 else y[:, 0, :])]
         first = int(start[0])
-        diverged = False
+        diverged: Any = False  # a bool on this path, an array of runs on the batch path (so is active)
     else:
         per_run = y.ndim == 3
         m = y.shape[-1]
         diverged = np.zeros(n_runs, dtype=bool)
 
-    record = [] if keep else None
-    active_log = np.zeros((T, n_runs), dtype=bool) if keep else None
-    diverged_log = np.zeros((T, n_runs), dtype=bool) if keep else None
+    if keep:
+        record: list[tuple] = []
+        active_log = np.zeros((T, n_runs), dtype=bool)
+        diverged_log = np.zeros((T, n_runs), dtype=bool)
     # Non-finite numbers are the health check's business (the run is flagged
     # diverged), not numpy warnings on the user's terminal.
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         for k in range(T):
             if scalar:
-                active = k >= first
+                active: Any = k >= first
                 if k == first and not initial_ok:
                     diverged = True
                 if active and not diverged:
@@ -405,7 +409,7 @@ def run_filter(
                 if live.any():
                     moving = live & (k > start)
                     new = filt.predict(state, k - 1).select(moving, state) if moving.any() else state
-                    yk = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
+                    yk: list[Any] = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
                     missing = np.isnan(y[k]).any(axis=-1)
                     if np.all(missing):
                         pass  # no measurement at this sample: predict through

@@ -30,8 +30,9 @@ import contextlib
 import functools
 import math
 import textwrap
+from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any
 
 import numpy as np
 
@@ -100,7 +101,8 @@ def style_context() -> Iterator[None]:
     """The house style (:data:`STYLE`) for the duration of a ``with`` block only."""
     import matplotlib
 
-    with matplotlib.rc_context(STYLE):
+    # matplotlib >= 3.8 types the keys as literals; 3.7 has no types (hence unused-ignore).
+    with matplotlib.rc_context(STYLE):  # type: ignore[arg-type, unused-ignore]
         yield
 
 
@@ -304,7 +306,8 @@ def draw_path(ax, simulation, color: str = "C0", label: str | None = None, times
         if times:
             # Beside the pose, off the robot's axis, on the side away from the wall.
             side = np.array([-np.sin(tr.psi[k]), np.cos(tr.psi[k])])
-            if side @ np.array([np.cos(n), np.sin(n)]) > 1e-9 or (abs(side @ [np.cos(n), np.sin(n)]) <= 1e-9 and side[0] < 0):
+            if (side @ np.array([np.cos(n), np.sin(n)]) > 1e-9
+                    or (abs(side @ [np.cos(n), np.sin(n)]) <= 1e-9 and side[0] < 0)):
                 side = -side
             ax.annotate(f"t = {tr.t[k]:g} s", (tr.x[k], tr.y[k]), xytext=tuple(6 * side), textcoords="offset points",
                         ha="left" if side[0] > 0.3 else "right" if side[0] < -0.3 else "center",
@@ -579,7 +582,7 @@ def estimates_figure(observation, ax=None):
     a_values = [_angle_line(a_true)] if a_true is not None else []
     d_bands: list[float] = []
     a_bands: list[float] = []
-    for (n, name, run, i), kw in zip(series, styles):
+    for (_n, name, run, i), kw in zip(series, styles):
         d0, a0 = run.spec.initial_estimates[i]
         x, P = run.result.x[:, i], run.result.P[:, i]
         live = run.result.active[:, i]
@@ -668,7 +671,7 @@ def _map_label(label: str) -> str:
 
 def _draw_pair_strip(ax, result) -> None:
     """One row per observer and kind: proved symmetries solid, the search's pairs hatched or open."""
-    rows = []  # (label, colour, has bars)
+    rows: list[tuple[str, str, bool]] = []  # (label, colour, has bars)
     for n, ob in enumerate(result.observers):
         color = f"C{n}"
         proved, images, found = _pair_kinds(result, ob)
@@ -711,7 +714,8 @@ def _draw_log_series(ax, t, series: Sequence[tuple[np.ndarray, dict]], what: str
     ceiling where used. Returns the floor.
     """
     values = [np.asarray(v, dtype=np.float64) for v, _ in series]
-    finite = [v[np.isfinite(v) & (v > 0)] for v in values] + [np.ravel(np.asarray(r, dtype=np.float64)) for r in include]
+    finite = ([v[np.isfinite(v) & (v > 0)] for v in values]
+              + [np.ravel(np.asarray(r, dtype=np.float64)) for r in include])
     floor = _log_floor(finite)
     lowest, highest = 10.0 * floor, max((float(np.max(f)) for f in finite if f.size), default=1.0)
     ceiling = 10.0 * highest
@@ -725,7 +729,8 @@ def _draw_log_series(ax, t, series: Sequence[tuple[np.ndarray, dict]], what: str
             notes.append((f"{name}: {what} = ∞ (singular), drawn at the top", ceiling, kw.get("color")))
     for k, (text, y, color) in enumerate(notes):
         low = y == floor
-        ax.annotate(text, xy=(1.0, y), xycoords=("axes fraction", "data"), xytext=(-3, 2 + 7 * k if low else -2 - 7 * k),
+        ax.annotate(text, xy=(1.0, y), xycoords=("axes fraction", "data"),
+                    xytext=(-3, 2 + 7 * k if low else -2 - 7 * k),
                     textcoords="offset points", fontsize=5.5, color=color, ha="right", va="bottom" if low else "top")
     ax.set_yscale("log")
     zeros = any((v == 0).any() for v in values)
@@ -809,7 +814,8 @@ def observability_figure(result, ax=None):
         axis.axhline(tolerance, color="0.25", linestyle=(0, (4, 2)), linewidth=0.8, zorder=1)
         lo, hi = (math.log10(v) for v in axis.get_ylim())
         below = (math.log10(tolerance) - lo) / (hi - lo) > 0.5  # the label on the side with room
-        axis.annotate(f"convergence tolerance {tolerance:g} {unit}", (0.0, tolerance), xycoords=("axes fraction", "data"),
+        axis.annotate(f"convergence tolerance {tolerance:g} {unit}", (0.0, tolerance),
+                      xycoords=("axes fraction", "data"),
                       xytext=(2, -2 if below else 2), textcoords="offset points", ha="left",
                       va="top" if below else "bottom", fontsize=5.5, color="0.25")
         axis.set_ylabel(f"CRB on ${symbol}$ ({unit})")
@@ -840,7 +846,7 @@ def observability_figure(result, ax=None):
     ax_s.set_xlabel("time $t$ (s)")
     ax_s.set_xlim(t[0], t[-1])
     if ax is None:
-        handles = [Line2D([], [], color=f"C{i}", linewidth=w) for i, w in enumerate(widths)]
+        handles: list[Any] = [Line2D([], [], color=f"C{i}", linewidth=w) for i, w in enumerate(widths)]  # and patches
         labels = [f"{ob.observer} ({ob.sensor})" for ob in observers]
         handles += [Line2D([], [], color="0.3", linestyle=(0, (2, 2)), linewidth=0.9),
                     Patch(facecolor="0.5", alpha=0.55, linewidth=0),
@@ -961,7 +967,8 @@ def indistinguishable_figure(result, ax=None):
     axes = axes[:max(len(cases), 1)]
     # One scale for every panel, so that distances compare across pairs.
     reach = 0.5 * L + 2 * p["radius"]
-    pts = np.concatenate([np.column_stack(tr[:2]) for _, _, tracks in drawn for tr in tracks]) if drawn else np.zeros((1, 2))
+    pts = (np.concatenate([np.column_stack(tr[:2]) for _, _, tracks in drawn for tr in tracks]) if drawn
+           else np.zeros((1, 2)))
     y_lo, y_hi = float(pts[:, 1].min()) - reach - 0.2, float(pts[:, 1].max()) + reach + 0.45
     x_hi = float(pts[:, 0].max()) + reach + 0.3
     for k, (a, (case, end, tracks)) in enumerate(zip(axes, drawn)):
@@ -1174,7 +1181,7 @@ def rmse_figure(study, ax=None):
     _set_mc_xlim(ax_d, study)
     ax_d.set_title(f"{study.scenario.name}: {study.n_runs} Monte Carlo runs")
     if ax is None:
-        handles = [Line2D([], [], **kw) for _, _, kw in series]
+        handles: list[Any] = [Line2D([], [], **kw) for _, _, kw in series]  # and patches
         labels = [label for _, label, _ in series]
         handles += [Line2D([], [], color=kw["color"], linestyle="-", linewidth=0.7) for _, kw in bounds]
         labels += [f"{run.spec.name}: sqrt(PCRB)" for run, _ in bounds]
@@ -1248,7 +1255,8 @@ def anees_figure(study, ax=None):
         # Say where the band is wide because it is over few runs.
         k = int(np.argmax(thin))
         widest = min(series, key=lambda s: s[0].consistency.runs[k] if s[0].consistency.runs[k] > 0 else np.inf)[0]
-        ax_e.annotate(f"band wide: {_runs_text(int(widest.consistency.runs[k]))}", (t[k], widest.consistency.anees_lower[k]),
+        ax_e.annotate(f"band wide: {_runs_text(int(widest.consistency.runs[k]))}",
+                      (t[k], widest.consistency.anees_lower[k]),
                       xytext=(14, -2), textcoords="offset points", fontsize=5.5, va="center",
                       arrowprops={"arrowstyle": "-", "linewidth": 0.5, "color": "0.3"})
     ax_e.axhline(2.0, color="0.3", linestyle=":", linewidth=0.8, label="state dimension (2)")
@@ -1270,9 +1278,10 @@ def anees_figure(study, ax=None):
 
 
 __all__ = [
-    "COLUMN_WIDTH", "FIGURE_FORMATS", "PAGE_WIDTH", "STYLE", "anees_figure", "check_figure_format", "draw_path",
-    "estimates_figure", "indistinguishable_cases", "indistinguishable_figure", "new_figure", "observability_figure",
-    "path_figure", "paths_figure", "rmse_figure", "save", "style_context",
+    "COLUMN_WIDTH", "FIGURE_FORMATS", "PAGE_WIDTH", "STYLE", "along_figure", "anees_figure", "calibration_figure",
+    "check_figure_format", "draw_path", "error_map_figure", "estimates_figure", "indistinguishable_cases",
+    "indistinguishable_figure", "new_figure", "observability_figure", "path_figure", "paths_figure", "rmse_figure",
+    "save", "style_context",
 ]
 
 

@@ -9,21 +9,29 @@ key in ``docs/scenarios.md`` (its tables are generated from
 from __future__ import annotations
 
 import copy
-import math
 import os
 import re
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
 from ..errors import ElectrolocError, ParameterError, ScenarioError, shown
 from ..sensor import PHYSICAL, Response, check_params
 from .model import (
-    Convergence, Detection, Inputs, ObservabilitySettings, ObserverSpec, Odometry, Scenario, Signal, TruthSpec,
+    Convergence,
+    Detection,
+    Inputs,
+    ObservabilitySettings,
+    ObserverSpec,
+    Odometry,
+    Scenario,
+    Signal,
+    TruthSpec,
 )
-from .schema import BLOCKS, CONFIG_TOP, REQUIRED, Key, Reader, block, integer, number, string
-from .yamlio import load_yaml, parse_yaml
+from .schema import BLOCKS, CONFIG_TOP, Key, Reader, block, number, string
+from .yamlio import load_yaml
 
 __all__ = ["DEFAULT_NOISE", "DEFAULT_P0", "DEFAULT_Q", "DEFAULT_THRESHOLD", "MAX_SAMPLES", "from_mapping",
            "load_config", "load_scenario", "override", "resolve_input_file"]
@@ -57,7 +65,7 @@ def load_scenario(path: str | Path) -> Scenario:
     return from_mapping(data, str(path), Path(path).parent, kind="scenario")
 
 
-def as_scenario(value: "Scenario | str | os.PathLike[str]", what: str = "scenario") -> Scenario:
+def as_scenario(value: Scenario | str | os.PathLike[str], what: str = "scenario") -> Scenario:
     """``value`` if it is a :class:`Scenario`, else the scenario file it names, loaded and validated.
 
     The public functions that take a scenario (``simulate``, ``analyse``)
@@ -73,7 +81,7 @@ def as_scenario(value: "Scenario | str | os.PathLike[str]", what: str = "scenari
     if isinstance(value, Scenario):
         return value
     if isinstance(value, (str, os.PathLike)):
-        return load_scenario(value)
+        return load_scenario(os.fspath(value))
     raise TypeError(f"{what}: expected a Scenario (electroloc.load_scenario) or the path of a scenario file, "
                     f"got {type(value).__name__}")
 
@@ -211,8 +219,8 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
             raise top.error("dt", f"must be smaller than duration ({duration:g} s), got {dt:g}")
         steps = duration / dt
         if steps + 1 > MAX_SAMPLES:
-            raise top.error("dt", f"asks for {steps:.3g} samples ({duration:g} s at {dt:g} s); at most {MAX_SAMPLES:.0e}: "
-                                  "raise dt or shorten duration")
+            raise top.error("dt", f"asks for {steps:.3g} samples ({duration:g} s at {dt:g} s); "
+                                  f"at most {MAX_SAMPLES:.0e}: raise dt or shorten duration")
         if abs(steps - round(steps)) > 1e-6 * steps:
             raise top.error("duration", f"must be a whole number of dt steps ({duration:g} / {dt:g} = {steps:.6g})")
         seed = top.value(keys["seed"])
@@ -221,8 +229,8 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
         seed = 0
 
     params = {}
-    for spec in PHYSICAL:
-        params[spec.key] = top.value(keys[spec.key])
+    for pspec in PHYSICAL:
+        params[pspec.key] = top.value(keys[pspec.key])
     try:
         check_params(params)
     except ParameterError as exc:
@@ -275,7 +283,8 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
         for sensor_name in truth_r.data:
             where = truth_r.key(str(sensor_name)[:40])
             if sensor_name not in observed:
-                raise ScenarioError(file, where, f"no observer or 'sensors' entry uses a sensor '{str(sensor_name)[:40]}'; "
+                raise ScenarioError(file, where, "no observer or 'sensors' entry uses a sensor "
+                                                 f"'{str(sensor_name)[:40]}'; "
                                                  f"the scenario observes {', '.join(observed)}")
             entry = truth_r.data[sensor_name]
             if isinstance(entry, Mapping):
@@ -310,11 +319,11 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
         own = {s.key: s for s in model.own_parameters()}
         pr = sp_r.sub(model_name)
         pr.check_keys(list(own) or ["(none: this model has no parameters of its own)"])
-        values = {}
-        for key, spec in own.items():
+        values: dict[str, Any] = {}  # the name is reused below for the observability settings
+        for key, pspec in own.items():
             if pr.has(key):
                 try:
-                    values[key] = spec.check(_quantity_or_raw(file, pr.key(key), pr.raw(key), spec.unit))
+                    values[key] = pspec.check(_quantity_or_raw(file, pr.key(key), pr.raw(key), pspec.unit))
                 except ParameterError as exc:
                     raise pr.error(key, exc.reason.replace(f"'{key}' ", "")) from None
         sensor_parameters[model_name] = values
@@ -617,8 +626,8 @@ def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool) -> 
 
 def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odometry, world,
               input_files) -> ObserverSpec:
-    from ..plugins import load_observer
     from ..calibration import apply_calibration
+    from ..plugins import load_observer
 
     r = Reader(file, entry, f"observers[{i}]")
     keys = block("observer")

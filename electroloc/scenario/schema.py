@@ -12,8 +12,9 @@ from __future__ import annotations
 import difflib
 import math
 import re
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Callable, Iterable, Mapping, Sequence
+from typing import Any
 
 from ..errors import ScenarioError, shown
 from ..sensor.parameters import PHYSICAL
@@ -108,12 +109,13 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
         Key("name", "name", doc="names the output folder `DIR/<name>/`: letters, digits, `-`, `_` and `.`, "
                                 "starting with a letter or digit, at most 64 characters"),
         Key("description", "string", default="", doc="free text, at most 2,000 characters"),
-        Key("duration", "number", "s", doc="length of the run; a whole number of `dt` steps (to 1e-6 relative)", minimum=0.0,
-            maximum=1e6, exclusive_minimum=True),
+        Key("duration", "number", "s", doc="length of the run; a whole number of `dt` steps (to 1e-6 relative)",
+            minimum=0.0, maximum=1e6, exclusive_minimum=True),
         Key("dt", "number", "s", doc="sample period, smaller than `duration`: samples at `t = k dt`, "
                                      "`k = 0 .. duration/dt`, at most 10^8 samples in all",
             minimum=0.0, maximum=1e3, exclusive_minimum=True),
-        Key("seed", "integer", default=0, doc="seeds the measurement noise (one stream per sensor) and the odometry noise", minimum=0,
+        Key("seed", "integer", default=0,
+            doc="seeds the measurement noise (one stream per sensor) and the odometry noise", minimum=0,
             maximum=2**63 - 1),
         *_physical(),
         Key("state", "mapping", doc="the initial true state, below"),
@@ -149,8 +151,9 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
             100.0),
         Key("psi_dot", "signal", "rad/s", 0.0, "yaw rate, counter-clockwise seen from above: a number or a signal",
             -100.0, 100.0),
-        Key("file", "file", default=None, doc="alone, instead of `V` and `psi_dot`: a CSV file of columns `t, V, psi_dot` inside "
-                                "the scenario's folder"),
+        Key("file", "file", default=None,
+            doc="alone, instead of `V` and `psi_dot`: a CSV file of columns `t, V, psi_dot` inside "
+                "the scenario's folder"),
     ),
     "odometry_input": (
         Key("sigma", "number", "", 0.0, "standard deviation of the white Gaussian noise added to the input at every "
@@ -167,7 +170,8 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
     ),
     "detection": (
         Key("mode", "choice", default="relative", choices=("relative", "sigma"),
-            doc="`relative`: threshold on `abs(I - I_0) / I_0`; `sigma`: on `abs(I - I_0)` in noise standard deviations"),
+            doc="`relative`: threshold on `abs(I - I_0) / I_0`; "
+                "`sigma`: on `abs(I - I_0)` in noise standard deviations"),
         Key("threshold", "number", "1", default=None, doc="`8.0e-4` in `relative` mode, `5.0` in `sigma` mode by "
                                                           "default", minimum=0.0,
             maximum=1e6, exclusive_minimum=True),
@@ -329,7 +333,7 @@ class Reader:
             return string(self.file, self.key(key.name), raw, key)
         raise AssertionError(key.kind)  # pragma: no cover
 
-    def sub(self, name: str, default: Any = REQUIRED) -> "Reader":
+    def sub(self, name: str, default: Any = REQUIRED) -> Reader:
         return Reader(self.file, self.raw(name, default), self.key(name))
 
 
@@ -344,7 +348,7 @@ def _range_error(key: Key, value: float, unit: str) -> str:
             text = f"must be {key.constraint()}{u}, got {value:g}"
     else:
         text = f"must be {'<' if key.exclusive_maximum else '<='} {fmt(hi)}{u}, got {value:g}"
-        if lo is not None and lo == -hi:
+        if lo is not None and hi is not None and lo == -hi:
             text = f"must be {key.constraint()}{u}, got {value:g}"
         elif lo is not None and lo >= 0:
             text += " (the documented maximum)"
@@ -403,11 +407,12 @@ def string(file: str, where: str, raw: Any, key: Key | None = None) -> str:
         raise ScenarioError(file, where, "must not contain a NUL character")
     kind = key.kind if key is not None else "string"
     if kind == "name" and not _NAME.fullmatch(raw):
-        if "@" in raw and all(_NAME.fullmatch(p) for p in raw.split("@", 1)) and key.name in ("sensor", "model"):
+        if (key is not None and "@" in raw and all(_NAME.fullmatch(p) for p in raw.split("@", 1))
+                and key.name in ("sensor", "model")):
             return raw
         raise ScenarioError(file, where, f"must be a plain name (letters, digits, '-', '_', '.'; at most 64 "
                                          f"characters), got {shown(raw)}")
-    if kind == "choice" and raw not in key.choices:
+    if kind == "choice" and key is not None and raw not in key.choices:
         raise ScenarioError(file, where, f"must be one of {', '.join(key.choices)}, got {shown(raw)}")
     if kind == "string" and len(raw) > 2000:
         raise ScenarioError(file, where, f"is longer than 2,000 characters ({len(raw)})")

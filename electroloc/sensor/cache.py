@@ -26,8 +26,9 @@ import json
 import os
 import tempfile
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -127,11 +128,14 @@ def store_table(table_id: str, key: Mapping[str, Any], arrays: Mapping[str, np.n
         raise CacheError(f"cache folder {path.parent}: cannot be written ({exc.strerror or exc}); {hint}") from None
     try:
         with os.fdopen(fd, "wb") as fh:
-            np.savez(fh, __meta__=np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()})
+            # Any-typed: numpy's stubs would match the arrays against savez's allow_pickle keyword.
+            members: dict[str, Any] = {"__meta__": np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()}}
+            np.savez(fh, **members)
         os.replace(tmp, path)
     except OSError as exc:
         Path(tmp).unlink(missing_ok=True)
-        raise CacheError(f"cache folder {path.parent}: cannot write {path.name} ({exc.strerror or exc}); {hint}") from None
+        raise CacheError(f"cache folder {path.parent}: cannot write {path.name} ({exc.strerror or exc}); "
+                         f"{hint}") from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise

@@ -11,8 +11,9 @@ scenario documentation and error messages all read these declarations.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any, Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -96,7 +97,8 @@ class ParameterSpec:
             hi is not None and (value > hi or (self.exclusive_maximum and value == hi))
         )
         if bad:
-            raise ParameterError(f"'{self.key}' must be {self.constraint()} ({self.unit}), got {value:g}", self.key, raw)
+            raise ParameterError(f"'{self.key}' must be {self.constraint()} ({self.unit}), got {value:g}",
+                                 self.key, raw)
         return value
 
 

@@ -31,7 +31,8 @@ from __future__ import annotations
 
 import collections
 import signal
-from typing import Any, Callable, Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 
 from ..errors import ElectrolocError
 
@@ -98,7 +99,7 @@ class LocalProcesses:
             raise ElectrolocError(f"--workers: must be an integer >= 1, got {workers!r}")
         self.workers = workers
         self.retries = retries
-        self._pool = None
+        self._pool: Any = None  # a ProcessPoolExecutor while one runs
 
     def _new_pool(self):
         import multiprocessing

@@ -17,8 +17,9 @@ from __future__ import annotations
 
 import contextlib
 from collections import defaultdict
+from collections.abc import Callable
 from pathlib import Path
-from typing import Callable, TextIO
+from typing import TextIO
 
 from ..errors import ElectrolocError
 from ..progress import ProgressBar
@@ -85,7 +86,7 @@ def run_sweep(
     expected = [t.n_runs * steps[t.unit] for t in tasks]
     total = sum(expected)
     cells_todo = {u.cell.index for u in todo}
-    units_left_in_cell = defaultdict(int)
+    units_left_in_cell: defaultdict[int, int] = defaultdict(int)
     for u in todo:
         units_left_in_cell[u.cell.index] += 1
     n_obs = len(plan.observers)

@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 
@@ -259,7 +260,7 @@ def _axis(file: str, i: int, entry: Any) -> Axis:
     if r.has("key") == r.has("keys"):
         raise r.error(None, "give either 'key' (one key path) or 'keys' (several that take the same value)")
     if r.has("key"):
-        keys = (string(file, r.key("key"), r.raw("key"), Key("key", "string")),)
+        keys: tuple[str, ...] = (string(file, r.key("key"), r.raw("key"), Key("key", "string")),)
     else:
         raw_keys = r.raw("keys")
         if not isinstance(raw_keys, list) or not raw_keys:
@@ -270,7 +271,8 @@ def _axis(file: str, i: int, entry: Any) -> Axis:
         try:
             split_path(k)
         except ValueError:
-            raise ScenarioError(file, at, f"{shown(k)} is not a key path (e.g. noise.I or observers[Ofk2].P0)") from None
+            raise ScenarioError(file, at,
+                                f"{shown(k)} is not a key path (e.g. noise.I or observers[Ofk2].P0)") from None
     if r.has("name"):
         name = string(file, r.key("name"), r.raw("name"), Key("name", "string"))
     elif len(keys) == 1:
