@@ -46,9 +46,20 @@ class _Group(click.Group):
         except MemoryError:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            click.echo("electroloc: error: out of memory; use fewer --runs, a shorter duration or a larger dt",
-                       err=True)
+            hint = _OOM_HINTS.get(ctx.invoked_subcommand or "", "a shorter duration or a larger dt")
+            click.echo(f"electroloc: error: out of memory (memory was taken by others after the work was sized, "
+                       f"or the estimate fell short); free memory, or use {hint} (docs/limits.md)", err=True)
             ctx.exit(2)
+
+
+#: What makes each command's work smaller, for the out-of-memory message.
+_OOM_HINTS = {
+    "observe": "fewer --runs, a shorter duration or a larger dt",
+    "estimate": "a shorter log or fewer initial_estimates",
+    "calibrate": "a shorter log",
+    "observability": "a larger dt, a shorter duration or a smaller observability.window",
+    "sweep": "a smaller chunk or fewer --workers",
+}
 
 
 def _progress(message: str) -> None:
@@ -510,6 +521,9 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     _sized(estimate_log(log))
     recorded = read_log(log, sensor, model.channels, free, model.detection)
     _progress(f"read {log}: {describe(recorded)}")
+    from .resources import estimate_estimate
+
+    _sized(estimate_estimate(recorded, cfg, observers or None))
     result = run(recorded, cfg, observers or None, progress=_progress)
     with _stage(out, force, [cfg], inputs) as stage:
         write_estimation(result, stage, figure_format)

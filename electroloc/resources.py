@@ -36,6 +36,7 @@ The rule and every coefficient are in ``docs/limits.md``.
 from __future__ import annotations
 
 import os
+import re
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -44,7 +45,7 @@ from types import EllipsisType
 from .errors import ResourceError
 
 __all__ = [
-    "Memory", "Need", "Plan", "available_memory", "check", "estimate_log", "estimate_montecarlo",
+    "Memory", "Need", "Plan", "available_memory", "check", "estimate_estimate", "estimate_log", "estimate_montecarlo",
     "estimate_observability", "estimate_observe", "estimate_simulate", "format_bytes", "format_seconds",
 ]
 
@@ -145,6 +146,10 @@ class Need:
         The file the key is in (``None`` for a command-line option).
     hint : str
         What to do besides changing ``key`` (e.g. ``drop --keep-runs``).
+    source : str or None
+        For a need keyed by an option (``--runs``): the scenario file it
+        comes from, named with ``dt`` when even the smallest value of the
+        option does not fit.
     """
 
     what: str
@@ -154,6 +159,7 @@ class Need:
     key: str
     file: str | None = None
     hint: str = ""
+    source: str | None = None
 
 
 @dataclass(frozen=True)
@@ -353,14 +359,36 @@ def available_memory(root: str | Path = "/") -> Memory | None:
     candidates.extend(_rlimit_headroom(root))
     cap = os.environ.get("ELECTROLOC_MEMORY", "").strip()
     if cap:
-        try:
-            candidates.append((int(float(cap)), "ELECTROLOC_MEMORY"))
-        except (ValueError, OverflowError):
-            pass  # not a number: ignored, like an unset variable
+        candidates.append((memory_cap(cap), "ELECTROLOC_MEMORY"))
     if not candidates:
         return None
     value, source = min(candidates)
     return Memory(int(value), source)
+
+
+_CAP = re.compile(r"(?P<number>[0-9]*\.?[0-9]+(?:[eE][+-]?[0-9]+)?)\s*(?:(?P<prefix>[kKMGT])(?P<binary>i?))?B?")
+
+
+def memory_cap(text: str) -> int:
+    """Bytes of an ``ELECTROLOC_MEMORY`` value: a number of bytes (``4e9``), or with a unit (``4G``, ``4 GB``,
+    ``4GiB``, ``512M``, ``512MiB``): ``k``, ``M``, ``G``, ``T`` are powers of 1000, ``Ki``, ``Mi``, ``Gi``,
+    ``Ti`` powers of 1024.
+
+    Raises
+    ------
+    ResourceError
+        Anything else: a cap that cannot be read is refused, not silently ignored.
+    """
+    m = _CAP.fullmatch(text.strip())
+    if m is None:
+        raise ResourceError(f"ELECTROLOC_MEMORY: must be a number of bytes such as 4e9, or with a unit such as "
+                            f"4G or 512MiB; got {text[:40]!r}", key="ELECTROLOC_MEMORY")
+    power = "KMGT".index(m.group("prefix").upper()) + 1 if m.group("prefix") else 0
+    value = float(m.group("number")) * (1024 if m.group("binary") else 1000) ** power
+    if not 1 <= value < 2**62:
+        raise ResourceError(f"ELECTROLOC_MEMORY: must be at least 1 byte (and below 4.6e18); got {text[:40]!r}",
+                            key="ELECTROLOC_MEMORY")
+    return int(value)
 
 
 # ---------------------------------------------------------------------- formatting
@@ -420,27 +448,46 @@ def estimate_simulate(scenarios: Sequence) -> Plan:
     return Plan("simulate", tuple(needs))
 
 
+def _filtering(T: int, specs: Sequence) -> tuple[int, int, float, int]:
+    """Held bytes, transient bytes, seconds and observer runs of running ``specs`` once on ``T`` samples.
+
+    The estimates table of all the observers is built at once; one batch's
+    per-sample record at a time.
+    """
+    held = batch = table = 0
+    seconds = 0.0
+    for spec in specs:
+        n = len(spec.initial_estimates)
+        held += T * n * OBS_HELD_PER_RUN_SAMPLE
+        table += T * n * OBS_WRITE_PER_RUN_SAMPLE
+        batch = max(batch, T * OBS_BATCH_PER_SAMPLE if n > 1 else 0)
+        seconds += T * (n * OBS_SECONDS_PER_RUN_SAMPLE + (OBS_SECONDS_PER_BATCH_SAMPLE if n > 1 else 0))
+    return held, batch + table, seconds, sum(len(s.initial_estimates) for s in specs)
+
+
 def estimate_observe(scenarios: Sequence, names: Iterable[str] | None = None) -> Plan:
     """What ``electroloc observe`` (one noise realisation) needs for ``scenarios``."""
     names = None if names is None else list(names)
     needs = []
     for sc in scenarios:
         held, write, seconds = _simulation(sc)
-        T = _samples(sc)
-        # The estimates table of all the observers is built at once; one
-        # batch's per-sample record at a time.
-        batch = table = 0
-        for spec in _specs(sc, names):
-            n = len(spec.initial_estimates)
-            held += T * n * OBS_HELD_PER_RUN_SAMPLE
-            table += T * n * OBS_WRITE_PER_RUN_SAMPLE
-            batch = max(batch, T * OBS_BATCH_PER_SAMPLE if n > 1 else 0)
-            seconds += T * (n * OBS_SECONDS_PER_RUN_SAMPLE + (OBS_SECONDS_PER_BATCH_SAMPLE if n > 1 else 0))
-        batch += table
-        runs = sum(len(s.initial_estimates) for s in _specs(sc, names))
-        needs.append(Need(f"{sc.path}: {_samples_text(sc)}, {runs} observer run(s)", held, max(write, batch), seconds,
+        f_held, f_transient, f_seconds, runs = _filtering(_samples(sc), _specs(sc, names))
+        needs.append(Need(f"{sc.path}: {_samples_text(sc)}, {runs} observer run(s)", held + f_held,
+                          max(write, f_transient), seconds + f_seconds,
                           "dt", sc.path, "raise dt, shorten duration or list fewer initial_estimates"))
     return Plan("observe", tuple(needs))
+
+
+def estimate_estimate(log, config, names: Iterable[str] | None = None) -> Plan:
+    """What ``electroloc estimate`` needs to run ``config``'s observers (those on the log's sensor, or
+    ``names``) on the log already read (``log``, a :class:`~electroloc.logs.Log`)."""
+    names = None if names is None else set(names)
+    specs = [o for o in config.observers if o.sensor == log.sensor and (names is None or o.name in names)]
+    T = len(log.t)
+    held, transient, seconds, runs = _filtering(T, specs)
+    held += int(log.y.nbytes + 8 * T * 6)  # the log itself: channels, t, inputs, truth
+    return Plan("estimate", (Need(f"{log.path}: {T} samples, {runs} observer run(s)", held, transient, seconds,
+                                  "observers", str(config.path), "list fewer initial_estimates or split the log"),))
 
 
 def estimate_montecarlo(scenarios: Sequence, n_runs: int, names: Iterable[str] | None = None,
@@ -468,7 +515,7 @@ def estimate_montecarlo(scenarios: Sequence, n_runs: int, names: Iterable[str] |
             seconds += T * N * batches * MC_KEEP_SECONDS_PER_RUN_SAMPLE
         needs.append(Need(f"{sc.path}: {N} runs x {batches} observer run(s) x {T:.3g} samples",
                           held, max(write, transient), seconds, "--runs", None,
-                          "drop --keep-runs" if keep_runs else ""))
+                          "drop --keep-runs" if keep_runs else "", source=sc.path))
     return Plan("observe --runs", tuple(needs), N,
                 lambda n: estimate_montecarlo(scenarios, n, names, keep_runs))
 
@@ -553,17 +600,19 @@ def check(plan: Plan, memory: Memory | EllipsisType | None = ..., fraction: floa
     if peak <= budget:
         return
     big = plan.largest()
-    where = f"{big.file}: {big.key}" if big.file else big.key
-    text = (f"{where}: {plan.command} would need about {format_bytes(peak)} of memory "
-            f"({big.what}), and {format_bytes(memory.bytes)} is available ({memory.source})")
-    if big.key == "--runs" and plan.resize is not None:
+    file, key, hint = big.file, big.key, big.hint
+    advice = f"; {hint}" if hint else ""
+    if key == "--runs" and plan.resize is not None:
         most = _most_runs(plan, budget)
-        text += f"; use at most about {most} runs" if most >= 1 else "; even one run does not fit"
-        if big.hint:
-            text += f" or {big.hint}"
-    elif big.hint:
-        text += f"; {big.hint}"
-    raise ResourceError(text, key=big.key, needed=float(peak), available=float(memory.bytes))
+        if most >= 1:
+            advice = f"; use at most about {most} runs" + (f" or {hint}" if hint else "")
+        else:  # the scenario itself is too long: name its file and dt
+            file, key = big.source, "dt"
+            advice = "; even one run does not fit: raise dt or shorten duration"
+    where = f"{file}: {key}" if file else key
+    text = (f"{where}: {plan.command} would need about {format_bytes(peak)} of memory "
+            f"({big.what}), and {format_bytes(memory.bytes)} is available ({memory.source}){advice}")
+    raise ResourceError(text, key=key, needed=float(peak), available=float(memory.bytes))
 
 
 def _most_runs(plan: Plan, budget: float) -> int:

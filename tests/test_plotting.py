@@ -331,6 +331,16 @@ def test_observability_shows_zero_and_infinite_values_on_log_axes(analyses):
     assert np.isnan(ofk1.fisher.crb_d[-1]) and any(isinstance(p, SPAN) for p in ax_cd.patches)
 
 
+def test_fig12_far_from_the_wall_keeps_its_ticks_few(far_wall):
+    """1 m ticks are for the paper's scale: 150 m (or the valid 10^5 m) away they would be thousands."""
+    fig = plotting.indistinguishable_figure(far_wall)
+    drawn = [ax for ax in fig.axes if ax.axison]
+    assert drawn
+    for ax in drawn:
+        assert ax.get_xlim()[1] > 100
+        assert len(ax.get_xticks()) <= 12 and len(ax.get_yticks()) <= 12
+
+
 def test_full_rank_far_from_the_wall_shows_its_useless_bound(far_wall):
     """150 m from the wall the rank is 2 throughout, and the figure shows the km-sized bound beside it."""
     assert all(np.all(ob.ranks.rank == 2) for ob in far_wall.observers)

@@ -45,9 +45,16 @@ def fake_tree(root: Path, meminfo_kb: int | None = None, cgroup: str = "", mount
     return root
 
 
+#: This process's own resource limits (the fake trees below replace /proc and the cgroups, not these).
+REAL_RLIMITS = resources._rlimit_headroom
+
+
 @pytest.fixture(autouse=True)
 def no_cap(monkeypatch):
+    """No user cap, and no address-space or data limit of the process running the tests (under
+    ``prlimit --as=...`` they would win over the fake trees' figures)."""
     monkeypatch.delenv("ELECTROLOC_MEMORY", raising=False)
+    monkeypatch.setattr(resources, "_rlimit_headroom", lambda root: [])
 
 
 def test_meminfo_alone(tmp_path):
@@ -97,6 +104,9 @@ def test_a_container_sees_its_own_cgroup_as_the_root(tmp_path):
 
 
 def test_the_data_limit_counts_and_the_user_can_cap(tmp_path, monkeypatch):
+    monkeypatch.setattr(resources, "_rlimit_headroom", REAL_RLIMITS)
+    if resource.getrlimit(resource.RLIMIT_AS)[0] != resource.RLIM_INFINITY:
+        pytest.skip("an address-space limit is set on the test process (it would be the tighter limit)")
     root = fake_tree(tmp_path, meminfo_kb=64 * 1024 * 1024)
     soft, hard = resource.getrlimit(resource.RLIMIT_DATA)
     used = int(open("/proc/self/status").read().split("VmData:")[1].split()[0]) * 1024
@@ -110,13 +120,29 @@ def test_the_data_limit_counts_and_the_user_can_cap(tmp_path, monkeypatch):
         resource.setrlimit(resource.RLIMIT_DATA, (soft, hard))
     monkeypatch.setenv("ELECTROLOC_MEMORY", "1.5e9")
     assert available_memory(root) == Memory(1_500_000_000, "ELECTROLOC_MEMORY")
-    monkeypatch.setenv("ELECTROLOC_MEMORY", "lots")  # not a number: ignored
-    assert available_memory(root) == Memory(64 * GiB, "MemAvailable")
+    monkeypatch.setenv("ELECTROLOC_MEMORY", "2GiB")
+    assert available_memory(root) == Memory(2 * GiB, "ELECTROLOC_MEMORY")
+    for bad in ("lots", "-1", "0", "4X"):  # never silently ignored
+        monkeypatch.setenv("ELECTROLOC_MEMORY", bad)
+        with pytest.raises(ResourceError, match="^ELECTROLOC_MEMORY: must be"):
+            available_memory(root)
+
+
+def test_memory_caps_with_units():
+    assert [resources.memory_cap(t) for t in ("4e9", "4G", "4 GB", "512M", "1.5k", "100")] == [
+        4 * 10**9, 4 * 10**9, 4 * 10**9, 512 * 10**6, 1500, 100]
+    assert resources.memory_cap("4GiB") == 4 * GiB and resources.memory_cap("512MiB") == 512 * 2**20
+
+
+def test_a_bad_cap_is_one_line_through_the_command_line(tmp_path):
+    res = CliRunner(env={"ELECTROLOC_MEMORY": "lots"}).invoke(
+        main, ["simulate", str(SCENARIOS / "perpendicular.yaml"), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2 and res.stderr.startswith("electroloc: error: ELECTROLOC_MEMORY: must be"), res.output
+    assert not (tmp_path / "o").exists()
 
 
 def test_nothing_known_refuses_nothing(tmp_path):
-    known = available_memory(fake_tree(tmp_path))
-    assert known is None or known.source.startswith("RLIMIT")  # only this process's own limits are left
+    assert available_memory(fake_tree(tmp_path)) is None  # no /proc/meminfo, no cgroup: as on macOS
     huge = Plan("simulate", (Need("x.yaml: everything", 10**15, 0, 0.0, "dt", "x.yaml"),))
     check(huge, None)
 
@@ -165,7 +191,9 @@ def test_every_command_is_sized_before_any_work(tmp_path):
     config = tmp_path / "config.yaml"
     config.write_text(yaml.safe_dump({"name": "c", "observers": [data["observers"][0]]}))
     for args, key in ((["simulate", path], f"{path}: dt: "), (["observe", path], f"{path}: dt: "),
-                      (["observe", path, "--runs", "50"], "--runs: "), (["observability", path], f"{path}: dt: "),
+                      # even one run of big.yaml does not fit: its dt is named, not --runs
+                      (["observe", path, "--runs", "50"], f"{path}: dt: "),
+                      (["observability", path], f"{path}: dt: "),
                       (["validate", path], f"{path}: dt: "),
                       (["estimate", log, "--config", config], "LOG: "),
                       (["calibrate", log, "--config", config, "--sensor", "two-spheres"], "LOG: ")):
@@ -175,6 +203,40 @@ def test_every_command_is_sized_before_any_work(tmp_path):
         (line,) = res.stderr.strip().splitlines()
         assert line.startswith(f"electroloc: error: {key}") and "(ELECTROLOC_MEMORY)" in line, line
         assert not out.exists()
+
+
+def test_estimate_sizes_the_filters_on_the_log_it_read(tmp_path):
+    """A short log passes the reading check, and 1,000 initial estimates on it are refused naming the config."""
+    data = yaml.safe_load((SCENARIOS / "perpendicular.yaml").read_text())
+    observer = dict(data["observers"][0], initial_estimates=[[2.0 + k * 1e-3, 0.1] for k in range(1000)])
+    config = tmp_path / "config.yaml"
+    config.write_text(yaml.safe_dump({"name": "c", "observers": [observer]}))
+    log = tmp_path / "log.csv"
+    log.write_text("t,V,psi_dot,I\n" + "".join(f"{k * 0.01:.2f},0.1,0,0.0033\n" for k in range(20_000)))
+    out = tmp_path / "out"
+    res = CliRunner(env={"ELECTROLOC_MEMORY": str(100 * 2**20)}).invoke(
+        main, ["estimate", str(log), "--config", str(config), "--out", str(out)])
+    assert res.exit_code == 2, res.output[-2000:]
+    line = res.stderr.strip().splitlines()[-1]
+    assert line.startswith(f"electroloc: error: {config}: observers: estimate would need about "), line
+    assert "20000 samples, 1000 observer run(s)" in line and "list fewer initial_estimates" in line
+    assert not out.exists()
+
+
+def test_out_of_memory_says_what_makes_this_command_smaller(tmp_path, monkeypatch):
+    import electroloc.logs
+
+    def exhausted(*args, **kwargs):
+        raise MemoryError
+
+    monkeypatch.setattr(electroloc.logs, "read_log", exhausted)
+    config = ROOT / "examples" / "aquarium" / "config.yaml"
+    res = CliRunner().invoke(main, ["estimate", str(ROOT / "examples" / "aquarium" / "bench-log.csv"), "--config",
+                                    str(config), "--out", str(tmp_path / "o")])
+    assert res.exit_code == 2
+    (line,) = res.stderr.strip().splitlines()
+    assert line.startswith("electroloc: error: out of memory") and "a shorter log or fewer initial_estimates" in line
+    assert "--runs" not in line and not (tmp_path / "o").exists()
 
 
 def test_a_long_job_says_how_long(tmp_path):

@@ -932,7 +932,7 @@ def indistinguishable_figure(result, ax=None):
     -------
     matplotlib.figure.Figure
     """
-    from matplotlib.ticker import MultipleLocator
+    from matplotlib.ticker import MaxNLocator, MultipleLocator
 
     from ..motion import wrap_angle
 
@@ -1002,8 +1002,9 @@ def indistinguishable_figure(result, ax=None):
         a.set_xlim(-0.2, x_hi)
         a.set_ylim(y_lo, y_hi)
         a.set_aspect("equal", adjustable="box")
-        a.xaxis.set_major_locator(MultipleLocator(1.0))
-        a.yaxis.set_major_locator(MultipleLocator(1.0))
+        # 1 m ticks at the paper's scale; a wall far away (10^5 m is valid) must not ask for 10^5 ticks.
+        for axis, span in ((a.xaxis, x_hi + 0.2), (a.yaxis, y_hi - y_lo)):
+            axis.set_major_locator(MultipleLocator(1.0) if span <= 20 else MaxNLocator(6))
         a.set_xlabel("distance from the wall (m)", labelpad=1)
         a.set_ylabel("along the wall (m)", labelpad=1)
     if not cases:
