@@ -402,3 +402,17 @@ def test_update_stays_exact_at_small_noise(sensor, sigma):
             # The innovation as the filter sees it (y - g rounds at 1e-19 A).
             nu = mp.matrix([mp.mpf(y[j] - out[j]) for j in range(m)])
             assert new.nis == pytest.approx(float((nu.T * S**-1 * nu)[0]), rel=1e-10)
+
+
+def test_a_single_run_that_overflows_is_flagged_diverged_as_in_a_batch(diagonal):
+    """The single-run path computes with Python floats, which raise (OverflowError) where numpy gives inf:
+    the run is flagged diverged and frozen, as the batch path does, never a traceback."""
+    sc, sim = diagonal
+    spec = sc.observers[0]
+    ekf = EKF(_problem(sc, spec))
+    y = sim.measurements[spec.sensor].noisy[:50]
+    x0 = np.array([[1e160, 0.1]])
+    single = run_filter(ekf, y, x0, spec.matrix("P0"), np.array([0]))
+    batch = run_filter(ekf, y, np.repeat(x0, 2, axis=0), spec.matrix("P0"), np.array([0, 0]))
+    assert single.diverged[-1, 0] and batch.diverged[-1].all()
+    np.testing.assert_array_equal(single.x[-1, 0], x0[0])  # frozen at its last healthy state

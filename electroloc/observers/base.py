@@ -395,10 +395,15 @@ def run_filter(
                 if k == first and not initial_ok:
                     diverged = True
                 if active and not diverged:
-                    new = state if k == first else filt.predict(state, k - 1)
-                    if not any(v != v for v in rows[k]):  # a missing channel (NaN): predict through
-                        new = filt.update(new, rows[k])
-                    if new.healthy():
+                    try:
+                        new = state if k == first else filt.predict(state, k - 1)
+                        if not any(v != v for v in rows[k]):  # a missing channel (NaN): predict through
+                            new = filt.update(new, rows[k])
+                        healthy = new.healthy()
+                    except (OverflowError, ZeroDivisionError, ValueError):
+                        # Python floats raise where numpy arrays give inf or NaN: the same divergence.
+                        healthy = False
+                    if healthy:
                         state = new
                     else:
                         diverged = True
