@@ -91,6 +91,8 @@ SEARCH_PER_WINDOW_CHANNEL_SAMPLE = 160
 #: cells, then floats) and per byte of Parquet (decompressed columns).
 LOG_PER_CSV_BYTE = 12
 LOG_PER_PARQUET_BYTE = 40
+#: ... and per cell of a Parquet log (its text form while it is checked, then a float).
+LOG_PER_PARQUET_CELL = 160
 #: What every command needs besides, whatever its size (the figures, the
 #: tables' small parts, the allocator's slack).
 BASE_BYTES = 64 * 2**20
@@ -569,8 +571,17 @@ def estimate_log(path: str | Path, key: str = "LOG") -> Plan:
         size = p.stat().st_size
     except OSError:
         return Plan("log", ())
-    per = LOG_PER_PARQUET_BYTE if p.suffix.lower() == ".parquet" else LOG_PER_CSV_BYTE
-    return Plan("log", (Need(f"{path}: {format_bytes(size)} on disk", size * per, 0, size * 1e-7, key, None,
+    need = size * (LOG_PER_PARQUET_BYTE if p.suffix.lower() == ".parquet" else LOG_PER_CSV_BYTE)
+    if p.suffix.lower() == ".parquet":
+        # Compression can hide many rows in few bytes: the cells the reader makes, from the file's metadata.
+        try:
+            import pyarrow.parquet as pq
+
+            meta = pq.ParquetFile(p).metadata
+            need = max(need, meta.num_rows * meta.num_columns * LOG_PER_PARQUET_CELL)
+        except Exception:  # noqa: BLE001 - no pyarrow, or not a Parquet file: the reader says so
+            pass
+    return Plan("log", (Need(f"{path}: {format_bytes(size)} on disk", need, 0, size * 1e-7, key, None,
                              "split the log, or use a larger dt when recording"),))
 
 
