@@ -254,21 +254,20 @@ def test_a_long_job_says_how_long(tmp_path):
 
 
 # ------------------------------------------------------ the estimates against measurements
+def _benchmark():
+    """benchmarks/bench_resources.py, whose measuring code (PEAK_CODE) the test shares."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("bench_resources", ROOT / "benchmarks" / "bench_resources.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 #: Runs the command line, then writes the process's peak resident memory (VmHWM, bytes) to argv[1].
 #: VmHWM belongs to the process's own address space: unlike ru_maxrss it does not
 #: inherit the peak of the (large) test process the child was forked from.
-PEAK_CODE = """
-import atexit, sys
-def _peak(path=sys.argv.pop(1)):
-    with open('/proc/self/status') as fh:
-        kb = next(int(line.split()[1]) for line in fh if line.startswith('VmHWM:'))
-    with open(path, 'w') as out:
-        out.write(str(kb * 1024))
-atexit.register(_peak)
-from electroloc.cli import main
-sys.argv[0] = 'electroloc'
-main()
-"""
+PEAK_CODE = _benchmark().PEAK_CODE
 
 
 def _peak_rss(args: list[str], scratch: Path) -> int:
