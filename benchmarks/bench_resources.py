@@ -6,7 +6,9 @@ limit, so a wrong estimate cannot take the machine down) on a variant of
 the growth of the peak RSS between the two is compared with the estimate's
 growth (``Plan.peak``), and the wall time with ``Plan.seconds``. The target:
 every memory estimate between 1x and 3x the measured growth (an upper
-estimate, not a wild one). Exit status 1 if one misses it.
+estimate, not a wild one), judged where the growth is at least 50 MiB (at
+``--quick`` sizes most cases grow less, and are only printed). Exit status 1
+if one misses it.
 
 Run from the repository root: ``python benchmarks/bench_resources.py [--quick]``.
 """
@@ -89,6 +91,10 @@ def args_for(command: str, paths: list[Path], out: Path, options: dict) -> list[
     return args
 
 
+#: The smallest growth of the peak RSS that a case is judged on (bytes).
+JUDGED = 50 * 2**20
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="smaller sizes (about 2 min in all)")
@@ -128,11 +134,14 @@ def main() -> int:
             est_seconds = plan_for(command, [big], options).seconds
             growth = rss1 - rss0
             ratio = estimate / growth if growth > 0 else float("inf")
-            ok = rc0 == rc1 == 0 and 1.0 <= ratio <= 3.0
+            # Below JUDGED bytes of growth, the interpreter's and allocator's own noise is the same size as the
+            # work (the --quick sizes): such a case is printed, not judged.
+            judged = growth >= JUDGED
+            ok = rc0 == rc1 == 0 and (not judged or 1.0 <= ratio <= 3.0)
             failures += not ok
+            verdict = "" if ok else "  MISSED" + (f" (exit {rc0}, {rc1})" if rc0 or rc1 else "")
             print(f"{label:45s} {growth / 2**20:8.0f}M {estimate / 2**20:8.0f}M {ratio:6.2f} {seconds:6.1f}s "
-                  f"{est_seconds:8.1f}s{'' if ok else '  MISSED' + (f' (exit {rc0}, {rc1})' if rc0 or rc1 else '')}",
-                  flush=True)
+                  f"{est_seconds:8.1f}s{verdict}{'' if judged else '  (growth too small to judge)'}", flush=True)
     return 1 if failures else 0
 
 
