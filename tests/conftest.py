@@ -58,7 +58,8 @@ class Golden:
             Golden file name without ``.csv`` (may contain ``/``).
         tolerances : mapping column -> (rtol, atol)
             Numeric tolerances per column; other numeric columns use
-            ``default``. Text columns must match exactly; empty cells must be
+            ``default``. ``atol`` may be an array, one value per row (an
+            uncertainty that varies along the table). Text columns must match exactly; empty cells must be
             empty in both.
         """
         path = GOLDEN_DIR / f"{name}.csv"
@@ -80,14 +81,18 @@ class Golden:
             e, a = expected[col], actual[col]
             assert (e.isna() == a.isna()).all(), (f"{name}.{col}: empty cells differ at rows "
                                                   f"{list(np.flatnonzero(e.isna() != a.isna()))[:5]}")
+            present = ~e.isna().to_numpy()
             e, a = e[~e.isna()], a[~a.isna()]
             if pd.api.types.is_numeric_dtype(e) and pd.api.types.is_numeric_dtype(a):
                 rtol, atol = tolerances.get(col, default)
+                if not np.isscalar(atol):
+                    atol = np.asarray(atol, dtype=float)[present]
                 ok = np.isclose(a.to_numpy(float), e.to_numpy(float), rtol=rtol, atol=atol)
                 if not ok.all():
                     i = int(np.flatnonzero(~ok)[0])
                     raise AssertionError(
-                        f"{name}.{col}: {int((~ok).sum())} values outside rtol={rtol}, atol={atol}; "
+                        f"{name}.{col}: {int((~ok).sum())} values outside rtol={rtol}, "
+                        f"atol={atol if np.isscalar(atol) else atol[i]}; "
                         f"first at row {e.index[i]}: got {a.iloc[i]!r}, golden {e.iloc[i]!r}"
                     )
             else:

@@ -27,6 +27,22 @@ ROOT = Path(__file__).resolve().parent.parent
 SIGMAS = {"sigmas": (1e-6, 1e-6), "wall_sigmas": (1e-6, 1e-6)}
 
 
+def relative_error_tolerances(emap: pd.DataFrame) -> dict:
+    """Per-row absolute tolerances of the relative errors: what the reference's own stated error allows.
+
+    ``rel = model / reference - 1`` moves by ``(1 + |rel|) * reference_error / |reference|`` when the
+    reference moves by its error; two tables built with other numpy or scipy releases differ by far less
+    (2.5e-18 A against an error of 3e-11 A), but where the reference is itself that small (a difference
+    channel near alpha = 0, a wall term far away) the digits of ``rel`` are noise.
+    """
+    out = {}
+    for rel, ref in (("rel_error", "reference"), ("wall_rel_error", "wall_reference")):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            allowed = 2 * (1 + emap[rel].abs()) * emap["reference_error"] / emap[ref].abs()
+        out[rel] = (1e-6, np.nan_to_num(allowed.to_numpy(float), nan=0.0, posinf=np.inf) + 1e-12)
+    return out
+
+
 @pytest.fixture(scope="module")
 def validated(tmp_path_factory):
     out = tmp_path_factory.mktemp("validate") / "val"
@@ -54,7 +70,8 @@ def test_validate_error_map_golden(validated, golden):
     emap = emap[emap.alpha_deg.isin(np.arange(0, 181, 20))].reset_index(drop=True)
     # Errors in noise sigmas get an absolute tolerance of 1e-6 sigma: where symmetry makes an error zero
     # (dI_front at alpha = 0), what is computed is rounding, 1e-11 sigma, whose digits vary between numpy releases.
-    golden.check(emap, "validate/error-map-four-hemispheres", default=(1e-6, 1e-15), tolerances=SIGMAS)
+    golden.check(emap, "validate/error-map-four-hemispheres", default=(1e-6, 1e-15),
+                 tolerances={**SIGMAS, **relative_error_tolerances(emap)})
 
 
 def test_validate_along_golden(validated, golden):

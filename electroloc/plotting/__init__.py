@@ -969,8 +969,8 @@ def indistinguishable_figure(result, ax=None):
     reach = 0.5 * L + 2 * p["radius"]
     pts = (np.concatenate([np.column_stack(tr[:2]) for _, _, tracks in drawn for tr in tracks]) if drawn
            else np.zeros((1, 2)))
-    y_lo, y_hi = float(pts[:, 1].min()) - reach - 0.2, float(pts[:, 1].max()) + reach + 0.45
-    x_hi = float(pts[:, 0].max()) + reach + 0.3
+    y_lo, y_hi = float(np.min(pts[:, 1])) - reach - 0.2, float(np.max(pts[:, 1])) + reach + 0.45
+    x_hi = float(np.max(pts[:, 0])) + reach + 0.3
     for k, (a, (case, end, tracks)) in enumerate(zip(axes, drawn)):
         pr = case["pair"]
         _wall(a, (0.0, 0.0), math.pi, np.array([y_lo - 1.0, y_hi + 1.0]), 0.12)

@@ -617,9 +617,9 @@ def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool) -> 
             eig = np.linalg.eigvalsh(mat)
         # Q too must be positive definite: a filter with a singular Q can
         # lock onto a wrong state for good; a tiny Q does not.
-        if not np.isfinite(eig).all() or eig.min() <= 0:
-            raise ScenarioError(file, key, f"must be positive definite (smallest eigenvalue {eig.min():.3g})")
-        if eig.max() > 1e30 * eig.min():
+        if not np.isfinite(eig).all() or np.min(eig) <= 0:
+            raise ScenarioError(file, key, f"must be positive definite (smallest eigenvalue {np.min(eig):.3g})")
+        if np.max(eig) > 1e30 * np.min(eig):
             raise ScenarioError(file, key, "is too badly conditioned (eigenvalue ratio above 1e30)")
     return tuple(tuple(float(v) for v in row) for row in mat)
 
