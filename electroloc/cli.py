@@ -46,12 +46,15 @@ class _Group(click.Group):
         except MemoryError:
             if ctx.obj and ctx.obj.get("debug"):
                 raise
-            hint = _OOM_HINTS.get(ctx.invoked_subcommand or "", "a shorter duration or a larger dt")
+            command = ctx.meta.get(_RERUN_COMMAND) or ctx.invoked_subcommand or ""  # rerun: the command replayed
+            hint = _OOM_HINTS.get(command, "a shorter duration or a larger dt")
             click.echo(f"electroloc: error: out of memory (memory was taken by others after the work was sized, "
                        f"or the estimate fell short); free memory, or use {hint} (docs/limits.md)", err=True)
             ctx.exit(2)
 
 
+#: ctx.meta key: the command ``rerun`` is replaying (for the out-of-memory hint).
+_RERUN_COMMAND = "electroloc.rerun_command"
 #: What makes each command's work smaller, for the out-of-memory message.
 _OOM_HINTS = {
     "observe": "fewer --runs, a shorter duration or a larger dt",
@@ -761,6 +764,7 @@ def rerun(ctx: click.Context, folder: Path, out: Path, force: bool) -> None:
         for note in plan.notes:
             _progress(f"note: {note}")
         _progress(f"re-running electroloc {plan.command} as recorded in {folder / 'run.json'}")
+        ctx.meta[_RERUN_COMMAND] = plan.command
         kwargs = _replayed(ctx, command, {**plan.params, "out": str(out), "force": force}, folder)
         with rerun_context(plan):
             ctx.invoke(command, **kwargs)

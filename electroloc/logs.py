@@ -318,17 +318,17 @@ def parse_floats(cells: np.ndarray) -> np.ndarray:
 
     ``pandas.to_numeric`` is not used: before pandas 2.1 its parser drops digits
     past the 16th (a Parquet log read back 1e-14 off). Python's ``float`` is
-    exact; it also takes ``1_000``, which a log must not contain, so such a
-    cell counts as not a number.
+    exact; it also takes ``1_000`` and non-ASCII digits, which a log must not
+    contain, so such a cell counts as not a number.
     """
     try:
-        if not any("_" in c for c in cells):
+        if all(c.isascii() and "_" not in c for c in cells):
             return cells.astype(np.float64)
     except (ValueError, TypeError):
         pass
 
     def one(c: str) -> float:
-        if "_" in c:
+        if "_" in c or not c.isascii():  # float() also reads '١٢٣' (Arabic-Indic digits) as 123
             return math.nan
         try:
             return float(c)

@@ -93,6 +93,8 @@ LOG_PER_CSV_BYTE = 12
 LOG_PER_PARQUET_BYTE = 40
 #: ... and per cell of a Parquet log (its text form while it is checked, then a float).
 LOG_PER_PARQUET_CELL = 160
+#: ... and per cell of a CSV log (its text, then a float; measured 64 for 10^6 x 4 short cells).
+LOG_PER_CSV_CELL = 100
 #: What every command needs besides, whatever its size (the figures, the
 #: tables' small parts, the allocator's slack).
 BASE_BYTES = 64 * 2**20
@@ -564,6 +566,21 @@ def estimate_observability(scenarios: Sequence, order: int | None = None) -> Pla
     return Plan("observability", tuple(needs))
 
 
+def _csv_cells(p: Path, block: int = 1 << 24) -> int:
+    """Rows times the header's columns of a CSV file, read in blocks (0 if it cannot be read)."""
+    try:
+        with p.open("rb") as fh:
+            lines, columns, first = 0, 0, True
+            while chunk := fh.read(block):
+                if first:
+                    header = next((ln for ln in chunk.split(b"\n") if ln.strip() and not ln.startswith(b"#")), b"")
+                    columns, first = header.count(b",") + 1, False
+                lines += chunk.count(b"\n")
+    except OSError:
+        return 0
+    return lines * columns
+
+
 def estimate_log(path: str | Path, key: str = "LOG") -> Plan:
     """What reading the log ``path`` needs (``estimate``, ``calibrate``), from its size on disk."""
     p = Path(path)
@@ -572,7 +589,10 @@ def estimate_log(path: str | Path, key: str = "LOG") -> Plan:
     except OSError:
         return Plan("log", ())
     need = size * (LOG_PER_PARQUET_BYTE if p.suffix.lower() == ".parquet" else LOG_PER_CSV_BYTE)
-    if p.suffix.lower() == ".parquet":
+    if p.suffix.lower() != ".parquet":
+        # Short cells (`1,0,0.0033`) cost more per byte than long ones: count the cells too.
+        need = max(need, _csv_cells(p) * LOG_PER_CSV_CELL)
+    else:
         # Compression can hide many rows in few bytes: the cells the reader makes, from the file's metadata.
         try:
             import pyarrow.parquet as pq

@@ -416,3 +416,18 @@ def test_a_single_run_that_overflows_is_flagged_diverged_as_in_a_batch(diagonal)
     batch = run_filter(ekf, y, np.repeat(x0, 2, axis=0), spec.matrix("P0"), np.array([0, 0]))
     assert single.diverged[-1, 0] and batch.diverged[-1].all()
     np.testing.assert_array_equal(single.x[-1, 0], x0[0])  # frozen at its last healthy state
+
+
+def test_a_plugin_error_in_a_single_run_is_raised_not_taken_for_divergence(diagonal):
+    """Only arithmetic (overflow, division by zero, math domain) counts as divergence; any other error is
+    a fault to report, on the single-run path as on the batch path."""
+    sc, sim = diagonal
+    spec = sc.observers[0]
+
+    class Faulty(EKF):
+        def update(self, state, y):
+            raise ValueError("the plugin's own mistake")
+
+    y = sim.measurements[spec.sensor].noisy[:5]
+    with pytest.raises(ValueError, match="own mistake"):
+        run_filter(Faulty(_problem(sc, spec)), y, np.array([[2.5, 0.1]]), spec.matrix("P0"), np.array([0]))

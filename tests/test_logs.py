@@ -165,9 +165,11 @@ def test_numbers_are_read_correctly_rounded():
     """Every digit counts: pandas.to_numeric before 2.1 dropped digits past the 16th (1e-14 relative)."""
     from electroloc.logs import parse_floats
 
-    cells = np.array(["0.003298344029123795", "1e-3", " nan", "inf", "x", "1_000", "-0.0"], dtype=object)
+    cells = np.array(["0.003298344029123795", "1e-3", " nan", "inf", "x", "1_000", "-0.0", "\u0661\u0662"],
+                     dtype=object)
     got = parse_floats(cells)
     assert got[0] == 0.003298344029123795 and got[1] == 1e-3
     assert np.isnan(got[2]) and np.isinf(got[3]) and np.isnan(got[4]) and np.isnan(got[5]) and got[6] == 0.0
+    assert np.isnan(got[7])  # Arabic-Indic digits: float() reads them, a log must not hold them
     many = np.array([repr(float(v)) for v in np.random.default_rng(1).lognormal(-6, 3, 10_000)], dtype=object)
     np.testing.assert_array_equal(parse_floats(many), [float(c) for c in many])

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import io
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -137,6 +138,11 @@ def test_axis_units_given_derived_and_mixed(tmp_path):
         parse_sweep({"scenario": "b.yaml", "runs": 3, "axes": [{"key": "spacing", "unit": "m" * 40, "values": [1]}]},
                     "s.yaml")
     assert err.value.key == "axes[0].unit" and "short unit" in err.value.reason
+    for bad in ("$\\bogus$", "m\\s"):  # matplotlib math text would fail when the maps are drawn
+        with pytest.raises(ScenarioError, match="no '\\$'") as err:
+            parse_sweep({"scenario": "b.yaml", "runs": 3, "axes": [{"key": "spacing", "unit": bad, "values": [1]}]},
+                        "s.yaml")
+        assert err.value.key == "axes[0].unit"
 
 
 @pytest.mark.parametrize("fields, where, message", [
@@ -510,3 +516,33 @@ def test_committed_sweep_folders_can_be_rewritten_as_documented(name):
     assert check_out_dir(folder, force=True) == folder
     ignored = (ROOT / "docs" / "sweeps" / ".gitignore").read_text(encoding="utf-8")
     assert MARKER not in [line.strip().lstrip("*/") for line in ignored.splitlines()]
+
+
+def test_a_chunk_too_large_for_memory_is_refused_with_one_that_fits(tmp_path, monkeypatch):
+    """The advice comes from the estimate itself (bisection: the need is not proportional to the chunk)."""
+    from electroloc import resources
+    from electroloc.errors import ResourceError
+    from electroloc.sweep.plan import check_resources
+
+    base = yaml.safe_load((SCENARIOS / "diagonal.yaml").read_text())
+    base.update(dt=1e-3)
+    (tmp_path / "b.yaml").write_text(yaml.safe_dump(base))
+    sweep = {"scenario": "b.yaml", "runs": 1000, "chunk": 1000, "axes": [{"key": "noise.I", "values": [1e-8, 1e-7]}]}
+    path = tmp_path / "s.yaml"
+    path.write_text(yaml.safe_dump(sweep))
+    plan = plan_sweep(load_sweep(path))
+    sc, observer = plan.units[0].cell.scenario, plan.units[0].observer
+    fixed = resources.estimate_montecarlo([sc], 2, [observer]).peak
+    full = resources.estimate_montecarlo([sc], 1000, [observer]).peak
+    memory = resources.Memory(int((fixed + full) / resources.USABLE_FRACTION), "test")  # 2 tasks of about half
+    monkeypatch.setattr(resources, "available_memory", lambda: memory)
+    with pytest.raises(ResourceError) as info:
+        check_resources(plan, workers=2)
+    most = int(re.search(r"set chunk to at most (\d+) or use fewer --workers", str(info.value)).group(1))
+    assert 2 <= most < 1000 and info.value.key == "chunk"
+    sweep["chunk"] = most
+    path.write_text(yaml.safe_dump(sweep))
+    check_resources(plan_sweep(load_sweep(path)), workers=2)  # the advice fits
+    monkeypatch.setattr(resources, "available_memory", lambda: resources.Memory(fixed // 4, "test"))
+    with pytest.raises(ResourceError, match="even 2 task.s. of 2 runs do not fit: cell [01]'s scenario is too long"):
+        check_resources(plan, workers=2)

@@ -33,6 +33,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from ..errors import ElectrolocError
 from ..motion import TWO_PI, StepInputs, wrap_angle  # noqa: F401  (wrap_angle re-exported)
 from ..sensor import BoundSensor
 
@@ -400,8 +401,13 @@ def run_filter(
                         if not any(v != v for v in rows[k]):  # a missing channel (NaN): predict through
                             new = filt.update(new, rows[k])
                         healthy = new.healthy()
-                    except (OverflowError, ZeroDivisionError, ValueError):
-                        # Python floats raise where numpy arrays give inf or NaN: the same divergence.
+                    except ArithmeticError:
+                        # Python floats raise (overflow, division by zero) where numpy arrays give inf or
+                        # NaN: the same divergence.
+                        healthy = False
+                    except ValueError as exc:
+                        if isinstance(exc, ElectrolocError) or "math domain error" not in str(exc):
+                            raise  # a plugin's or electroloc's own error, not arithmetic: as on the batch path
                         healthy = False
                     if healthy:
                         state = new

@@ -262,18 +262,33 @@ def check_resources(plan: SweepPlan, workers: int = 1) -> None:
     if memory is None or workers < 1 or not plan.units:
         return
     chunk = max(chunk_sizes(plan.spec.runs, plan.spec.chunk))
-    seen = {}
-    for u in plan.units:
-        sc = u.cell.scenario
-        key = (sc.n_steps, u.observer)
-        if key not in seen:
-            seen[key] = estimate_montecarlo([sc], max(chunk, 2), [u.observer]).peak
-    need = max(seen.values()) * workers
     budget = USABLE_FRACTION * memory.bytes
-    if need > budget:
-        most = max(2, int(chunk * budget / need))
-        raise ResourceError(
-            f"{plan.spec.path}: chunk: {workers} task(s) of {chunk} runs at once would need about "
-            f"{format_bytes(need)}, and {format_bytes(memory.bytes)} is available ({memory.source}); set chunk to "
-            f"at most about {most}" + (" or use fewer --workers" if workers > 1 else ""),
-            key="chunk", needed=float(need), available=float(memory.bytes))
+    # One representative cell per (samples, observer): the tasks that differ in size.
+    cases = {(u.cell.scenario.n_steps, u.observer): u for u in plan.units}
+
+    def need(runs: int) -> tuple[int, Any]:
+        """The largest task's peak at ``runs`` per task, times the tasks at once, and its unit."""
+        peaks = [(estimate_montecarlo([u.cell.scenario], max(runs, 2), [u.observer]).peak, u)
+                 for u in cases.values()]
+        peak, unit = max(peaks, key=lambda p: p[0])
+        return peak * workers, unit
+
+    needed, unit = need(chunk)
+    if needed <= budget:
+        return
+    lo, hi = 1, chunk  # the largest chunk that fits, by bisection on the estimate (it is not linear)
+    while lo < hi:
+        mid = (lo + hi + 1) // 2
+        if need(mid)[0] <= budget:
+            lo = mid
+        else:
+            hi = mid - 1
+    where = (f"{plan.spec.path}: chunk: {workers} task(s) of {chunk} runs at once would need about "
+             f"{format_bytes(needed)}, and {format_bytes(memory.bytes)} is available ({memory.source})")
+    if need(lo)[0] <= budget and lo >= 2:
+        advice = f"; set chunk to at most {lo}" + (" or use fewer --workers" if workers > 1 else "")
+    else:
+        advice = (f"; even {workers} task(s) of 2 runs do not fit: cell {unit.cell.index}'s scenario is too long "
+                  "(raise dt or shorten duration in the base scenario or an axis)"
+                  + (", or use fewer --workers" if workers > 1 else ""))
+    raise ResourceError(where + advice, key="chunk", needed=float(needed), available=float(memory.bytes))

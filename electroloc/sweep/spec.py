@@ -287,8 +287,10 @@ def _axis(file: str, i: int, entry: Any) -> Axis:
     values, spacing = _values(file, r.key("values"), r.raw("values"))
     if r.has("unit"):
         unit = string(file, r.key("unit"), r.raw("unit"), Key("unit", "string"))
-        if len(unit) > 32 or any(not c.isprintable() for c in unit):
-            raise r.error("unit", f"must be a short unit such as 'A' or 'm/s', got {shown(unit)}")
+        # '$' and '\\' would be read as math text by matplotlib when the maps are drawn, after all the work.
+        if len(unit) > 32 or any(not c.isprintable() or c in "$\\" for c in unit):
+            raise r.error("unit", f"must be a short unit such as 'A' or 'm/s' (printable, no '$' or '\\'), "
+                                  f"got {shown(unit)}")
     else:
         declared = {unit_of(k) for k in keys}
         unit = declared.pop() if len(declared) == 1 else ""
