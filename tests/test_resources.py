@@ -323,3 +323,11 @@ def test_limits_page_lists_every_documented_maximum():
     for figure in ("4 MiB", "40 levels", "200,000 values", "200 MiB", "2 GiB", "10^8 samples", "[1, 4]",
                    "[10^-4, 1]", "90 %", "ELECTROLOC_MEMORY"):
         assert figure in text, figure
+
+
+def test_a_csv_log_of_short_cells_is_sized_by_its_cells(tmp_path):
+    """`k,1,0,33` is 8 bytes for 4 cells: by size alone (12 per byte) the estimate fell 1.5-fold short."""
+    log = tmp_path / "short.csv"
+    log.write_text("# electroloc log v1\nt,V,psi_dot,I\n" + "".join(f"{k},1,0,33\n" for k in range(50_000)))
+    need = resources.estimate_log(log).peak - resources.BASE_BYTES
+    assert need == 50_002 * 4 * resources.LOG_PER_CSV_CELL > 12 * log.stat().st_size  # every line counts
