@@ -17,7 +17,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from ..errors import ScenarioError, shown
-from ..sensor.parameters import PHYSICAL
+from ..sensor.parameters import PHYSICAL, range_text
 from .quantities import UNITS, parse_quantity
 
 __all__ = ["BLOCKS", "Key", "REQUIRED", "Reader", "json_schema", "markdown_table"]
@@ -74,17 +74,8 @@ class Key:
         """The range in words."""
         if self.kind == "choice":
             return "one of " + ", ".join(f"`{c}`" for c in self.choices)
-        lo, hi = self.minimum, self.maximum
         fmt = lambda v: ("2 pi" if v == TWO_PI else "-2 pi" if v == -TWO_PI else f"{v:g}")  # noqa: E731
-        if lo is not None and hi is not None:
-            left = "(" if self.exclusive_minimum else "["
-            right = ")" if self.exclusive_maximum else "]"
-            return f"in {left}{fmt(lo)}, {fmt(hi)}{right}"
-        if lo is not None:
-            return f"{'>' if self.exclusive_minimum else '>='} {fmt(lo)}"
-        if hi is not None:
-            return f"{'<' if self.exclusive_maximum else '<='} {fmt(hi)}"
-        return ""
+        return range_text(self.minimum, self.maximum, self.exclusive_minimum, self.exclusive_maximum, fmt)
 
 
 def _angle(name: str, default: Any = REQUIRED, doc: str = "", unit: str = "rad") -> Key:
@@ -466,16 +457,7 @@ def markdown_table(name: str, skip: Sequence[str] = ()) -> str:
     def allowed(key: Key) -> str:
         if key.kind == "choice":
             return " or ".join(f"`{c}`" for c in key.choices)
-        lo, hi = key.minimum, key.maximum
-        if lo is not None and hi is not None:
-            left = "(" if key.exclusive_minimum else "["
-            right = ")" if key.exclusive_maximum else "]"
-            return f"{left}{fmt(lo)}, {fmt(hi)}{right}"
-        if lo is not None:
-            return f"{'>' if key.exclusive_minimum else '>='} {fmt(lo)}"
-        if hi is not None:
-            return f"{'<' if key.exclusive_maximum else '<='} {fmt(hi)}"
-        return ""
+        return range_text(key.minimum, key.maximum, key.exclusive_minimum, key.exclusive_maximum, fmt, interval="")
 
     rows = ["| key | type | unit | default | allowed | meaning |", "|---|---|---|---|---|---|"]
     for key in BLOCKS[name]:

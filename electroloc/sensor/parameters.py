@@ -11,7 +11,7 @@ scenario documentation and error messages all read these declarations.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,6 +20,24 @@ import numpy as np
 from ..errors import ParameterError, shown
 
 __all__ = ["PHYSICAL", "PHYSICAL_KEYS", "ParameterSpec", "check_params"]
+
+
+def range_text(lo: float | None, hi: float | None, exclusive_minimum: bool = False, exclusive_maximum: bool = False,
+               fmt: Callable[[float], str] = lambda v: f"{v:g}", interval: str = "in ") -> str:
+    """A range in words: ``in [lo, hi]`` (brackets by exclusivity), ``>= lo``, ``< hi``, or ``""`` when unbounded.
+
+    ``interval`` is what precedes a two-sided range (``""`` in a table column
+    that already says "allowed").
+    """
+    if lo is not None and hi is not None:
+        left = "(" if exclusive_minimum else "["
+        right = ")" if exclusive_maximum else "]"
+        return f"{interval}{left}{fmt(lo)}, {fmt(hi)}{right}"
+    if lo is not None:
+        return f"{'>' if exclusive_minimum else '>='} {fmt(lo)}"
+    if hi is not None:
+        return f"{'<' if exclusive_maximum else '<='} {fmt(hi)}"
+    return ""
 
 
 @dataclass(frozen=True)
@@ -57,16 +75,8 @@ class ParameterSpec:
 
     def constraint(self) -> str:
         """The range in words, e.g. ``> 0`` or ``in [-1, 1]``."""
-        lo, hi = self.minimum, self.maximum
-        if lo is not None and hi is not None:
-            left = "(" if self.exclusive_minimum else "["
-            right = ")" if self.exclusive_maximum else "]"
-            return f"in {left}{lo:g}, {hi:g}{right}"
-        if lo is not None:
-            return f"{'>' if self.exclusive_minimum else '>='} {lo:g}"
-        if hi is not None:
-            return f"{'<' if self.exclusive_maximum else '<='} {hi:g}"
-        return "any finite number"
+        return range_text(self.minimum, self.maximum, self.exclusive_minimum, self.exclusive_maximum) or \
+            "any finite number"
 
     def check(self, raw: Any) -> float | int:
         """Validate one value; return it as float (or int when ``integer``).
