@@ -13,7 +13,9 @@ optional ``parquet`` extra (pyarrow).
 
 from __future__ import annotations
 
+import importlib
 from pathlib import Path
+from typing import Any
 
 from .errors import OutputError
 from .publish import MARKER, OutputClaim, check_out_dir, claim_output, remove_leftovers, staged_output
@@ -48,13 +50,26 @@ def check_table_format(table_format: str) -> str:
     return table_format
 
 
-def _pyarrow():
+def optional_module(name: str, purpose: str, hint: str) -> Any:
+    """Import ``name`` (a module of an optional dependency, e.g. ``pyarrow.parquet``) for ``purpose``.
+
+    Raises
+    ------
+    OutputError
+        It cannot be imported: the message says how to install it (``hint``),
+        and why the import failed when the package is there but broken.
+    """
+    package = name.partition(".")[0]
     try:
-        import pyarrow
-        import pyarrow.parquet
+        return importlib.import_module(name)
     except ImportError as exc:
-        detail = "" if isinstance(exc, ModuleNotFoundError) and exc.name == "pyarrow" else f" ({exc})"
-        raise OutputError(f"format parquet needs pyarrow, which is not installed{detail}: {PARQUET_HINT}") from None
+        detail = "" if isinstance(exc, ModuleNotFoundError) and exc.name == package else f" ({exc})"
+        raise OutputError(f"{purpose} needs {package}, which is not installed{detail}: {hint}") from None
+
+
+def _pyarrow():
+    pyarrow = optional_module("pyarrow", "format parquet", PARQUET_HINT)
+    optional_module("pyarrow.parquet", "format parquet", PARQUET_HINT)
     return pyarrow
 
 

@@ -163,12 +163,9 @@ def have_xarray() -> bool:
 
 
 def _xarray():
-    try:
-        import xarray
-    except ImportError as exc:
-        detail = "" if isinstance(exc, ModuleNotFoundError) and exc.name == "xarray" else f" ({exc})"
-        raise OutputError(f"the netCDF dataset needs xarray, which is not installed{detail}: {XARRAY_HINT}") from None
-    return xarray
+    from ..outputs import optional_module
+
+    return optional_module("xarray", "the netCDF dataset", XARRAY_HINT)
 
 
 def write_netcdf(result: SweepResult, path: str | Path) -> Path:
