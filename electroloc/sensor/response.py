@@ -51,12 +51,28 @@ class Response:
         return np.asarray(values, dtype=np.float64) * np.asarray(self.gain) + np.asarray(self.offset)
 
 
-class ResponseBound(BoundSensor):
+class _WrappedBound(BoundSensor):
+    """A bound sensor built on another (``inner``), whose validity domain it keeps."""
+
+    def __init__(self, inner: BoundSensor):
+        super().__init__(inner.model, inner.params)
+        self.inner = inner
+
+    def margin(self, d: Any, alpha: Any) -> Any:
+        return self.inner.margin(d, alpha)
+
+    def margin_scalar(self, d: float, alpha: float) -> float:
+        return self.inner.margin_scalar(d, alpha)
+
+    def domain_reason(self) -> str:
+        return self.inner.domain_reason()
+
+
+class ResponseBound(_WrappedBound):
     """A bound sensor seen through a :class:`Response`."""
 
     def __init__(self, inner: BoundSensor, response: Response):
-        super().__init__(inner.model, inner.params)
-        self.inner = inner
+        super().__init__(inner)
         self.response = response
         m = len(self.channels)
         if len(response.gain) != m or len(response.offset) != m:
@@ -82,25 +98,15 @@ class ResponseBound(BoundSensor):
             out[m + 2 * j + 1] = g[j] * out[m + 2 * j + 1]
         return out
 
-    def margin(self, d: Any, alpha: Any) -> Any:
-        return self.inner.margin(d, alpha)
-
-    def margin_scalar(self, d: float, alpha: float) -> float:
-        return self.inner.margin_scalar(d, alpha)
-
-    def domain_reason(self) -> str:
-        return self.inner.domain_reason()
-
     def free_values(self) -> np.ndarray:
         return self.response.apply(self.inner.free_values())
 
 
-class SubsetBound(BoundSensor):
+class SubsetBound(_WrappedBound):
     """A bound sensor restricted to some of its channels (a truth model standing for a sensor with fewer)."""
 
     def __init__(self, inner: BoundSensor, channels: Sequence[str]):
-        super().__init__(inner.model, inner.params)
-        self.inner = inner
+        super().__init__(inner)
         self.channels = tuple(channels)
         self._index = [inner.channels.index(c) for c in channels]
         self.angular = tuple(inner.angular[j] for j in self._index)
@@ -109,15 +115,6 @@ class SubsetBound(BoundSensor):
         out = list(self.inner.fused(d, alpha))
         m = len(self.inner.channels)
         return [out[j] for j in self._index] + [v for j in self._index for v in (out[m + 2 * j], out[m + 2 * j + 1])]
-
-    def margin(self, d: Any, alpha: Any) -> Any:
-        return self.inner.margin(d, alpha)
-
-    def margin_scalar(self, d: float, alpha: float) -> float:
-        return self.inner.margin_scalar(d, alpha)
-
-    def domain_reason(self) -> str:
-        return self.inner.domain_reason()
 
     def free_values(self) -> np.ndarray:
         return np.asarray(self.inner.free_values())[self._index]
