@@ -73,11 +73,10 @@ def _raise(signum, frame):
 
 
 @contextlib.contextmanager
-def signals_as_exceptions() -> Iterator[None]:
-    """Within the block, SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted`.
+def _handled_by(handler) -> Iterator[None]:
+    """Within the block, ``handler`` takes SIGNALS (those not ignored); the previous handlers come back after.
 
-    The previous handlers are restored on exit. A signal that was ignored
-    (``SIG_IGN``, e.g. SIGHUP under ``nohup``) stays ignored.
+    Only the main thread can set signal handlers; elsewhere nothing changes.
     """
     if not _main_thread():
         yield
@@ -88,11 +87,22 @@ def signals_as_exceptions() -> Iterator[None]:
             old = signal.getsignal(s)
             previous[s] = old
             if old is not signal.SIG_IGN:
-                signal.signal(s, _raise)
+                signal.signal(s, handler)
         yield
     finally:
         for s, old in previous.items():
             signal.signal(s, old if old is not None else signal.SIG_DFL)
+
+
+@contextlib.contextmanager
+def signals_as_exceptions() -> Iterator[None]:
+    """Within the block, SIGINT, SIGTERM and SIGHUP raise :class:`Interrupted`.
+
+    The previous handlers are restored on exit. A signal that was ignored
+    (``SIG_IGN``, e.g. SIGHUP under ``nohup``) stays ignored.
+    """
+    with _handled_by(_raise):
+        yield
 
 
 @contextlib.contextmanager
@@ -105,24 +115,12 @@ def shielded() -> Iterator[list[int]]:
     killed must be recoverable by the next run.
     """
     caught: list[int] = []
-    if not _main_thread():
-        yield caught
-        return
-    previous = {}
 
     def record(signum, frame):
         caught.append(signum)
 
-    try:
-        for s in SIGNALS:
-            old = signal.getsignal(s)
-            previous[s] = old
-            if old is not signal.SIG_IGN:
-                signal.signal(s, record)
+    with _handled_by(record):
         yield caught
-    finally:
-        for s, old in previous.items():
-            signal.signal(s, old if old is not None else signal.SIG_DFL)
 
 
 __all__ = ["SIGNALS", "Interrupted", "shielded", "signals_as_exceptions"]
