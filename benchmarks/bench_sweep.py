@@ -60,7 +60,7 @@ def main() -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        spec = load_sweep(sweep_file(tmp, side, args.runs))
+        spec = load_sweep(sweep_file(tmp, side, args.runs), allow=[ROOT / "scenarios"])
         t0 = time.perf_counter()
         plan = plan_sweep(spec)
         plan_time = time.perf_counter() - t0

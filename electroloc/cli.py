@@ -675,10 +675,14 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
               help='Run the tasks on an existing Dask cluster, e.g. tcp://host:8786 (pip install "electroloc[dask]").')
 @click.option("--force", is_flag=True, help="Start afresh: discard the stored cells of OUT, or replace another "
                                             "electroloc output folder.")
+@click.option("--allow-scenarios", "allow_scenarios", multiple=True, metavar="DIR",
+              type=click.Path(file_okay=False, path_type=Path),
+              help="A folder the sweep file's base scenario may be in, besides the sweep file's own folder "
+                   "(repeatable).")
 @figure_format_option
 @_with_table_progress
 def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | None, force: bool,
-          figure_format: str = "png") -> None:
+          allow_scenarios: tuple[Path, ...] = (), figure_format: str = "png") -> None:
     """Run a design study: Monte Carlo statistics over a grid of scenario parameters.
 
     SWEEP_FILE names a base scenario and axes over its keys (docs/sweeps.md).
@@ -688,11 +692,14 @@ def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | Non
     recomputes only the cells it changes. Writes OUT/sweep.csv (one row per
     cell, observer and initial estimate), OUT/sweep.nc (the same as an
     n-dimensional netCDF dataset; needs xarray), OUT/maps/ (heat maps, in
-    --figure-format) and OUT/run.json.
+    --figure-format) and OUT/run.json. The base scenario must lie in the
+    sweep file's folder, or in a folder given with --allow-scenarios.
     """
+    from .errors import CellError
     from .provenance import InputFile
     from .sweep import CellStore, folder_state, load_sweep, make_engine, plan_sweep, run_sweep, write_outputs
     from .sweep.plan import check_resources
+    from .sweep.run import published_cells
     from .sweep.store import mark
 
     state = folder_state(out)
@@ -703,7 +710,7 @@ def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | Non
                           "--out, or pass --force to replace it")
     # Our own check is done: the claim may replace OUT (a sweep folder, or --force), and locks it.
     _claim_out(out, True, (), [InputFile(sweep_file, "sweep", "sweep_file")])
-    spec = load_sweep(sweep_file)
+    spec = load_sweep(sweep_file, allow_scenarios)
     plan = plan_sweep(spec)
     inputs = [InputFile(sweep_file, "sweep", "sweep_file"), InputFile(plan.base.path, "scenario")]
     inputs += [InputFile(f, "inputs") for f in plan.base.input_files]
@@ -717,6 +724,8 @@ def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | Non
         mark(out)
         try:
             done = run_sweep(plan, store, engine, report=_progress)
+        except CellError:
+            raise  # the line says which file to delete; nothing was computed
         except (ElectrolocError, KeyboardInterrupt) as exc:
             kept = len(store.keys() & {u.key for u in plan.units})
             what = (f"{kept} of {len(plan.units)} (cell, observer) results are kept in {store.path}; "
@@ -732,7 +741,7 @@ def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | Non
     with _stage(out, True, [plan.base], inputs,
                 sweep={"name": spec.name, "cells": spec.n_cells, "observers": list(plan.observers),
                        "computed": done.computed, "reused": done.reused}) as stage:
-        store.link_into(stage, [u.key for u in plan.units])
+        store.write_into(stage, published_cells(plan, result))
         write_outputs(result, stage, figure_format, report=lambda line: _progress(f"note: {line}"))
     _progress(f"wrote {out}")
 

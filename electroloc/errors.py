@@ -117,6 +117,31 @@ class OutputError(ElectrolocError):
     """An output folder cannot be written as asked (e.g. exists, no ``--force``)."""
 
 
+class CellError(OutputError):
+    """A sweep's cell file is not one electroloc wrote for this sweep (damaged, changed, or another's).
+
+    Attributes
+    ----------
+    file : str
+        The cell file (``OUT/cells/<key>.json``).
+    key : str
+        The unit key it is stored under.
+    reason : str
+        What is wrong with it, in a few words.
+    """
+
+    def __init__(self, file: str, key: str, reason: str):
+        self.file = str(file)
+        self.key = key
+        self.reason = reason
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        return (f"{self.file}: the cell file of key {self.key} was not written by electroloc for this sweep, or was "
+                f"changed since: {self.reason}; delete it to compute that result again, or run with --force to "
+                "start afresh")
+
+
 class CacheError(OutputError):
     """The cache folder of tabulated sensor models cannot be created or written."""
 

@@ -486,7 +486,8 @@ def test_committed_sweep_results_are_what_the_code_computes(name, cell_values, o
     """The committed maps' numbers (README) come from the code: one unit recomputed in full, compared exactly."""
     committed = ROOT / "docs" / "sweeps" / name / "sweep.csv"
     frame = pd.read_csv(committed)
-    plan = plan_sweep(load_sweep(ROOT / "scenarios" / "sweeps" / f"{name}.yaml"), check_domain=False)
+    plan = plan_sweep(load_sweep(ROOT / "scenarios" / "sweeps" / f"{name}.yaml", allow=[ROOT / "scenarios"]),
+                      check_domain=False)
     cell = next(c for c in plan.cells if all(
         np.isclose(plan.spec.axis(k).values[p], v, rtol=1e-9)
         for k, v in cell_values.items() for a, p in zip(plan.spec.axes, c.position) if a.name == k))

@@ -29,8 +29,8 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ElectrolocError, ScenarioError
-from ..scenario import Scenario, load_scenario, override
-from .spec import Axis, SweepSpec, value_label
+from ..scenario import Scenario, load_scenario, override, split_path
+from .spec import Axis, SweepSpec, check_base_file, value_label
 
 __all__ = ["Cell", "SweepPlan", "Task", "Unit", "check_resources", "chunk_sizes", "plan_sweep", "unit_key"]
 
@@ -154,7 +154,9 @@ def plan_sweep(spec: SweepSpec, check_domain: bool = True) -> SweepPlan:
         cell's scenario is invalid (the message names the cell and its
         values).
     """
+    check_base_file(spec)
     base = load_scenario(spec.scenario)
+    _check_spellings(spec, base)
     declared = [o.name for o in base.observers]
     if spec.observers is None:
         observers = tuple(declared)
@@ -193,6 +195,51 @@ def plan_sweep(spec: SweepSpec, check_domain: bool = True) -> SweepPlan:
             units.append(Unit(len(units), cell, name, unit_key(cell.scenario, name, spec.runs),
                               len(spec_o.initial_estimates)))
     return SweepPlan(spec, base, observers, tuple(cells), tuple(units))
+
+
+def _canonical(raw: Any, path: str) -> tuple:
+    """The steps of a key path in ``raw``, a list entry always by its index (``observers[Ofk2]`` is ``observers[1]``).
+
+    ``noise.I`` and ``noise[I]``, ``observers[Ofk2].P0`` and ``observers[1].P0``
+    or ``observers.Ofk2.P0`` all lead to one key; this gives them one spelling.
+    """
+    steps: list[Any] = []
+    node = raw
+    for part in split_path(path):
+        if isinstance(node, list):
+            index = part if isinstance(part, int) and 0 <= part < len(node) else next(
+                (j for j, item in enumerate(node) if isinstance(item, dict) and item.get("name") == part), None)
+            steps.append(("item", index if index is not None else part))
+            node = node[index] if index is not None else None
+        else:
+            steps.append(("key", str(part)))
+            node = node.get(part) if isinstance(node, dict) else None
+    return tuple(steps)
+
+
+def _check_spellings(spec: SweepSpec, base: Scenario) -> None:
+    """Refuse two axis keys that are one key (or one inside the other) under two spellings, before any work.
+
+    The later would silently overwrite the earlier in every cell (and the
+    cells then repeat one another).
+    """
+    seen: list[tuple[tuple, int, str]] = []
+    for i, axis in enumerate(spec.axes):
+        for key in axis.keys:
+            try:
+                steps = _canonical(base.raw, key)
+            except ValueError:
+                continue  # not a key path: the axis's own check names it
+            for other_steps, j, other in seen:
+                n = min(len(steps), len(other_steps))
+                if steps[:n] == other_steps[:n]:
+                    where = "this axis" if j == i else f"axes[{j}]"
+                    how = ("is the same key as" if len(steps) == len(other_steps) else
+                           "lies inside" if len(steps) > len(other_steps) else "holds")
+                    raise ScenarioError(spec.path, f"axes[{i}]", f"'{key}' {how} '{other}' of {where} (one key "
+                                                                 "under two spellings); set each key on one axis, "
+                                                                 "spelt once")
+            seen.append((steps, i, key))
 
 
 def unit_key(scenario: Scenario, observer: str, runs: int) -> str:

@@ -25,12 +25,13 @@ from ..errors import ElectrolocError
 from ..progress import ProgressBar
 from .engines import InProcess, TaskFailed
 from .metrics import unit_metrics
-from .plan import SweepPlan, chunk_sizes
+from .plan import SweepPlan, Unit, chunk_sizes
 from .results import SweepResult, have_xarray, write_netcdf
 from .store import CellStore
+from .verify import check_record
 from .work import run_task
 
-__all__ = ["SweepRun", "run_sweep", "write_outputs"]
+__all__ = ["SweepRun", "collect", "published_cells", "run_sweep", "stored_records", "write_outputs"]
 
 
 class SweepRun:
@@ -76,10 +77,17 @@ def run_sweep(
     engine = engine or InProcess()
     report = report or (lambda line: None)
     store.create()
-    stored = store.keys()
-    todo = [u for u in plan.units if u.key not in stored or store.read(u.key) is None]
+    # Every stored result this sweep needs is checked before any work: a
+    # damaged or changed cell file stops the sweep now, not after hours.
+    have = set(stored_records(plan, store))
+    todo = [u for u in plan.units if u.key not in have]
     reused = len(plan.units) - len(todo)
-    tasks = plan.tasks(todo)
+    # Units of equal keys have one result (an observer's unit does not
+    # depend on an axis over another observer's keys): computed once.
+    first_of_key: dict[str, Unit] = {}
+    for u in todo:
+        first_of_key.setdefault(u.key, u)
+    tasks = plan.tasks(list(first_of_key.values()))
     spec = plan.spec
     steps = {u.index: u.n_starts * (u.cell.scenario.n_steps + 1) for u in plan.units}
     # Progress is counted in filter steps (one run, one sample): what the work costs.
@@ -87,8 +95,10 @@ def run_sweep(
     total = sum(expected)
     cells_todo = {u.cell.index for u in todo}
     units_left_in_cell: defaultdict[int, int] = defaultdict(int)
+    sharing: defaultdict[str, list] = defaultdict(list)
     for u in todo:
         units_left_in_cell[u.cell.index] += 1
+        sharing[u.key].append(u)
     n_obs = len(plan.observers)
     report(f"sweep {spec.name}: {spec.n_cells} cells x {n_obs} observer(s), {spec.runs} runs per initial estimate; "
            + (f"{reused} of {len(plan.units)} (cell, observer) results reused from {store.path}; " if reused else "")
@@ -118,9 +128,10 @@ def run_sweep(
                         parts[unit.index][out["first_run"]] = out
                         if len(parts[unit.index]) == n_chunks:
                             store.write(unit.key, _unit_record(plan, unit, parts.pop(unit.index)))
-                            units_left_in_cell[unit.cell.index] -= 1
-                            if units_left_in_cell[unit.cell.index] == 0:
-                                cells_done += 1
+                            for same in sharing[unit.key]:
+                                units_left_in_cell[same.cell.index] -= 1
+                                if units_left_in_cell[same.cell.index] == 0:
+                                    cells_done += 1
                         bar.label = label()
                         bar.update(expected[i] - counted[i])
                         counted[i] = expected[i]
@@ -148,23 +159,64 @@ def _unit_record(plan: SweepPlan, unit, chunks: dict[int, dict]) -> dict:
             "electroloc": __version__}
 
 
+def stored_records(plan: SweepPlan, store: CellStore) -> dict[str, dict]:
+    """The records in ``store`` of the keys ``plan`` needs, each read and checked; absent keys left out.
+
+    Raises
+    ------
+    CellError
+        A cell file of a needed key is there but is not a record electroloc
+        could have written for its unit (:func:`~electroloc.sweep.verify.check_record`):
+        one line naming the file and the key.
+    """
+    present = store.keys()
+    out: dict[str, dict] = {}
+    for u in plan.units:
+        if u.key in out or u.key not in present:
+            continue
+        rec = store.read(u.key)
+        if rec is not None:
+            out[u.key] = check_record(rec, u.key, u, plan.spec.runs, str(store.file(u.key)))
+    return out
+
+
 def collect(plan: SweepPlan, store: CellStore) -> SweepResult:
-    """The result of a sweep whose units are all in ``store``.
+    """The result of a sweep whose units are all in ``store``, every record read and checked again.
 
     Raises
     ------
     ElectrolocError
-        A unit is missing or unreadable.
+        A unit is missing; or (CellError) its file is not a record
+        electroloc could have written for it.
     """
+    stored = stored_records(plan, store)
     records, filters = {}, {}
     for u in plan.units:
-        rec = store.read(u.key)
+        rec = stored.get(u.key)
         if rec is None:
             raise ElectrolocError(f"{store.file(u.key)}: the result of cell {u.cell.index} ({u.cell.label}), "
-                                  f"observer {u.observer} is missing or damaged; run the sweep again")
+                                  f"observer {u.observer} is missing; run the sweep again")
         records[(u.cell.index, u.observer)] = rec
         filters[u.observer] = rec["filter"]
     return SweepResult(plan.spec, plan.observers, filters, tuple(c.position for c in plan.cells), records)
+
+
+def published_cells(plan: SweepPlan, result: SweepResult) -> dict[str, dict]:
+    """The cell files to publish, key -> record, from the checked records of ``result``.
+
+    One file per distinct key; its ``cell`` and ``coords`` name the first
+    cell of this sweep that uses it (a record reused from an earlier,
+    different sweep named the cell it was computed for then).
+    """
+    out: dict[str, dict] = {}
+    for u in plan.units:
+        if u.key in out:
+            continue
+        rec = dict(result.records[(u.cell.index, u.observer)])
+        rec["cell"] = u.cell.index
+        rec["coords"] = {a.name: a.values[p] for a, p in zip(plan.spec.axes, u.cell.position)}
+        out[u.key] = rec
+    return out
 
 
 def write_outputs(result: SweepResult, folder: str | Path, figure_format: str = "png",

@@ -15,8 +15,10 @@ cell's scenario before any work starts.
 from __future__ import annotations
 
 import math
+import os
 import re
-from collections.abc import Mapping
+import stat
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -27,7 +29,8 @@ from ..errors import ScenarioError, shown
 from ..scenario import load_yaml, split_path
 from ..scenario.schema import Key, Reader, integer, number, string, unit_of
 
-__all__ = ["Axis", "FigureSpec", "MAX_CELLS", "MAX_VALUES", "SweepSpec", "load_sweep", "parse_sweep"]
+__all__ = ["Axis", "FigureSpec", "MAX_CELLS", "MAX_VALUES", "SweepSpec", "check_base_file", "confine_scenario",
+           "load_sweep", "parse_sweep"]
 
 #: The most values one axis may list or generate.
 MAX_VALUES = 10_000
@@ -185,20 +188,31 @@ def value_label(value: Any) -> str:
     return str(value)
 
 
-def load_sweep(path: str | Path) -> SweepSpec:
+def load_sweep(path: str | Path, allow: Iterable[str | Path] = ()) -> SweepSpec:
     """Read and validate a sweep file (docs/sweeps.md); the cells are built by :func:`plan_sweep`.
+
+    Parameters
+    ----------
+    path : path
+    allow : paths, optional
+        Folders the base scenario may also be in (see :func:`confine_scenario`).
 
     Raises
     ------
     ScenarioError
         One line naming the file and the key, for any problem.
     """
+    _check_regular(str(path), "sweep file", "")
     data = load_yaml(path, "sweep file")
-    return parse_sweep(data, str(path))
+    return parse_sweep(data, str(path), allow)
 
 
-def parse_sweep(data: Any, file: str) -> SweepSpec:
-    """Validate a parsed sweep file; ``file`` names it in errors and anchors the base scenario's path."""
+def parse_sweep(data: Any, file: str, allow: Iterable[str | Path] = ()) -> SweepSpec:
+    """Validate a parsed sweep file; ``file`` names it in errors and anchors the base scenario's path.
+
+    The base scenario must lie in the sweep file's folder or in one of the
+    folders ``allow`` names (:func:`confine_scenario`).
+    """
     if data is None:
         raise ScenarioError(file, None, "the file is empty")
     top = Reader(file, data)
@@ -206,7 +220,7 @@ def parse_sweep(data: Any, file: str) -> SweepSpec:
     name = string(file, "name", top.raw("name", Path(file).stem), Key("name", "name"))
     description = string(file, "description", top.raw("description", ""), Key("description", "string"))
     scenario_name = string(file, "scenario", top.raw("scenario"), Key("scenario", "file"))
-    scenario = str(Path(file).parent / scenario_name)
+    scenario = confine_scenario(file, scenario_name, allow)
     runs = integer(file, "runs", top.raw("runs"), Key("runs", "integer", minimum=1, maximum=10_000_000))
     chunk = integer(file, "chunk", top.raw("chunk", DEFAULT_CHUNK), Key("chunk", "integer", minimum=2,
                                                                         maximum=10_000_000))
@@ -251,6 +265,91 @@ def parse_sweep(data: Any, file: str) -> SweepSpec:
             raise top.error("figures", f"must be a list of figures, got {shown(raw_fig)}")
         figures = tuple(_figure(file, i, entry, spec) for i, entry in enumerate(raw_fig))
     return SweepSpec(file, name, description, scenario, runs, chunk, observers, combine, axes, figures, data)
+
+
+def confine_scenario(file: str, written: str, allow: Iterable[str | Path] = ()) -> str:
+    """The base scenario's path, joined to the sweep file's folder, if it lies where a sweep may read.
+
+    A sweep file can come from anyone, and its ``scenario:`` is read (and
+    stored in run.json): so it must resolve, symbolic links followed, to a
+    path inside the sweep file's own folder or inside a folder of
+    ``allow`` (the person who runs the sweep names those:
+    ``--allow-scenarios``). An absolute path outside them, or a ``..`` or a
+    link that leads out, is refused before the file is opened, so the
+    refusal tells nothing about the file, not even whether it exists.
+    While ``electroloc rerun`` runs, the copies it wrote from run.json are
+    allowed too (they were confined when the sweep was recorded).
+
+    Returns
+    -------
+    str
+        ``sweep file's folder / written`` as written (not resolved: it is
+        what the outputs name).
+
+    Raises
+    ------
+    ScenarioError
+        Keyed ``scenario``.
+    """
+    folder = Path(file).parent
+    joined = folder / written
+    if "\x00" in written:
+        raise ScenarioError(file, "scenario", "holds a NUL character; it is not a path")
+    try:
+        resolved = joined.resolve()
+        roots = [folder.resolve(), *(Path(a).resolve() for a in allow)]
+    except (OSError, RuntimeError, ValueError):
+        raise ScenarioError(file, "scenario", f"{shown(written)} cannot be resolved to a file (a loop of links?)") \
+            from None
+    if not any(resolved.is_relative_to(root) for root in roots) and str(resolved) not in _rerun_copies():
+        where = str(folder) if str(folder) else "."
+        raise ScenarioError(file, "scenario", f"{shown(written)} is outside the sweep file's folder ({where}), "
+                                              "links followed; a sweep reads its base scenario only from its own "
+                                              "folder or from a folder allowed with --allow-scenarios DIR")
+    return str(joined)
+
+
+def check_base_file(spec: SweepSpec) -> None:
+    """Refuse a base scenario that is not a regular file of at most the YAML size limit, before it is opened.
+
+    (A FIFO or a device would block or never end a read.)
+
+    Raises
+    ------
+    ScenarioError
+        Keyed ``scenario`` of the sweep file.
+    """
+    _check_regular(spec.scenario, "base scenario", spec.path)
+
+
+def _check_regular(path: str, what: str, sweep_file: str) -> None:
+    from ..scenario.yamlio import MAX_BYTES
+
+    def refuse(reason: str) -> ScenarioError:
+        if sweep_file:
+            return ScenarioError(sweep_file, "scenario", f"{path}: {reason}")
+        return ScenarioError(path, None, reason)
+
+    try:
+        info = os.stat(path)
+    except FileNotFoundError:
+        raise refuse(f"{what} not found") from None
+    except (OSError, ValueError) as exc:
+        raise refuse(f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    if stat.S_ISDIR(info.st_mode):
+        raise refuse(f"is a folder, not a {what}")
+    if not stat.S_ISREG(info.st_mode):
+        raise refuse(f"is not a regular file (a pipe or a device?); a {what} must be one")
+    if info.st_size > MAX_BYTES:
+        raise refuse(f"the {what} is {info.st_size / 2**20:.1f} MiB, larger than {MAX_BYTES // 2**20} MiB")
+
+
+def _rerun_copies() -> set[str]:
+    """The files the active ``electroloc rerun`` wrote from its record (none outside a re-run)."""
+    from .. import provenance
+
+    plan = provenance._RERUN.get()
+    return set(getattr(plan, "aliases", None) or ()) if plan is not None else set()
 
 
 def _axis(file: str, i: int, entry: Any) -> Axis:
