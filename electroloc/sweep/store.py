@@ -173,10 +173,20 @@ class CellStore:
             raise OutputError(f"{folder}: cannot put the cell results in place: {exc.strerror or exc}") from None
 
     def clear(self) -> None:
-        """Remove every unit file (``--force``: start the sweep afresh)."""
+        """Remove every unit file (``--force``: start the sweep afresh), whatever stands at a unit's name.
+
+        A folder or a link at ``<key>.json`` is removed too (a link itself,
+        never what it points to), so that ``--force`` always starts afresh.
+        """
+        import shutil
+
         for p in list(self.path.glob("*.json")) + list(self.path.glob(".*.tmp")):
             with contextlib.suppress(OSError):
-                p.unlink()
+                if p.is_dir() and not p.is_symlink():
+                    if _KEY.fullmatch(p.stem):
+                        shutil.rmtree(p)
+                else:
+                    p.unlink()
 
 
 def _text(key: str, record: Mapping[str, Any]) -> str:

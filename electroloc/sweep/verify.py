@@ -15,7 +15,8 @@ record against the unit that needs it, with explicit bounds:
   most the runs at the truth, ``live_final`` between the detected runs less
   the diverged ones and the detected runs); times lie within the scenario's
   duration, quantiles in order, NaN exactly where no run stands behind a
-  statistic; RMSEs, ANEES and bounds finite and not negative; the
+  statistic; RMSEs, ANEES and bounds finite and not negative (a bound
+  may be NaN: no noise-free detection), one bound for every start; the
   efficiencies and the chi-square interval equal to what the other fields
   give, recomputed.
 
@@ -118,7 +119,7 @@ def _check(record: Any, key: str, unit, runs: int) -> None:
     for s, entry in enumerate(metrics):
         _check_metrics(entry, runs, duration, f"metrics[{s}]")
         here = (entry["pcrb_d_final"], entry["pcrb_alpha_final"])
-        if pcrb is not None and here != pcrb:
+        if pcrb is not None and not (_equal(here[0], pcrb[0]) and _equal(here[1], pcrb[1])):
             raise _Bad(f"metrics[{s}]: the PCRB differs from metrics[0]'s (one bound per cell and observer)")
         pcrb = here
 
@@ -168,8 +169,9 @@ def _check_metrics(m: Any, runs: int, duration: float, at: str) -> None:
     for name in ("rmse_d_final", "rmse_alpha_final", "anees_final"):
         _nan_unless(m, name, live > 0, at, 0.0, math.inf)
     for name in ("pcrb_d_final", "pcrb_alpha_final"):
-        if not math.isfinite(m[name]) or m[name] < 0:
-            raise _Bad(f"{at}.{name} is {_value(m[name])}, not a finite bound >= 0")
+        # NaN where the noise-free signal never crosses the threshold (the bound starts at that detection).
+        if not (math.isnan(m[name]) or (math.isfinite(m[name]) and m[name] >= 0)):
+            raise _Bad(f"{at}.{name} is {_value(m[name])}, not a finite bound >= 0 (or NaN)")
     with np.errstate(divide="ignore", invalid="ignore"):
         for name, rmse, bound in (("efficiency_d", "rmse_d_final", "pcrb_d_final"),
                                   ("efficiency_alpha", "rmse_alpha_final", "pcrb_alpha_final")):
