@@ -12,6 +12,9 @@
   reads, the runs, and the versions of electroloc, numpy and the plugins
   it uses), so a changed base scenario recomputes only the units it
   changes: a new ``Q`` for one observer leaves the other's results alone.
+  Units of equal keys (an observer's units across an axis over another
+  observer's keys, or two cells of one scenario) are one result: computed
+  once, stored in one file.
 * A **task** is a chunk of a unit's runs (``chunk`` runs, about 1,000 by
   default): what an engine runs. Its result depends only on the unit and
   the run indices (run ``i``'s noise depends only on the seed, the sensor

@@ -302,8 +302,7 @@ def confine_scenario(file: str, written: str, allow: Iterable[str | Path] = ()) 
         raise ScenarioError(file, "scenario", f"{shown(written)} cannot be resolved to a file (a loop of links?)") \
             from None
     if not any(resolved.is_relative_to(root) for root in roots) and str(resolved) not in _rerun_copies():
-        where = str(folder) if str(folder) else "."
-        raise ScenarioError(file, "scenario", f"{shown(written)} is outside the sweep file's folder ({where}), "
+        raise ScenarioError(file, "scenario", f"{shown(written)} is outside the sweep file's folder ({folder}), "
                                               "links followed; a sweep reads its base scenario only from its own "
                                               "folder or from a folder allowed with --allow-scenarios DIR")
     return str(joined)

@@ -15,10 +15,13 @@ record against the unit that needs it, with explicit bounds:
   most the runs at the truth, ``live_final`` between the detected runs less
   the diverged ones and the detected runs); times lie within the scenario's
   duration, quantiles in order, NaN exactly where no run stands behind a
-  statistic; RMSEs, ANEES and bounds finite and not negative (a bound
-  may be NaN: no noise-free detection), one bound for every start; the
-  efficiencies and the chi-square interval equal to what the other fields
-  give, recomputed.
+  statistic (an RMSE or the ANEES may also be NaN or infinite over live
+  runs: a NEES is NaN where the covariance is not positive definite); RMSEs,
+  ANEES and bounds not negative (a bound is NaN where the noise-free signal
+  never crosses the threshold), one bound for every start; the efficiencies
+  equal to RMSE / bound and the chi-square interval to that of the live
+  runs, recomputed (the interval to a relative 1e-9: scipy may move it in
+  the last bits).
 
 This refuses impossible values (``share_true = 123``, a negative RMSE, an
 interval that does not follow from the live runs); it cannot tell a
@@ -114,7 +117,8 @@ def _check(record: Any, key: str, unit, runs: int) -> None:
     metrics = record["metrics"]
     if not isinstance(metrics, list) or len(metrics) != len(inits):
         raise _Bad(f"metrics must hold one entry per initial estimate ({len(inits)})")
-    duration = float(unit.cell.scenario.duration)
+    sc = unit.cell.scenario
+    duration = float(sc.n_steps * sc.dt)  # the last sample's time, as the runs' clock has it
     pcrb = None
     for s, entry in enumerate(metrics):
         _check_metrics(entry, runs, duration, f"metrics[{s}]")
@@ -163,11 +167,13 @@ def _check_metrics(m: Any, runs: int, duration: float, at: str) -> None:
     for name in _QUANTILES:
         _nan_unless(m, name, m["converged"] > 0, at, 0.0, limit)
         if m["converged"] > 0:
-            if m[name] < last:
+            # Linear interpolation is monotone up to rounding: allow a few ulps, not an order made up.
+            if m[name] < last - 1e-12 * max(1.0, abs(last)):
                 raise _Bad(f"{at}: the convergence-time quantiles are not in order")
-            last = m[name]
+            last = max(last, m[name])
     for name in ("rmse_d_final", "rmse_alpha_final", "anees_final"):
-        _nan_unless(m, name, live > 0, at, 0.0, math.inf)
+        # NaN also with live runs: a NEES is NaN where P is not positive definite, and it spreads.
+        _nan_unless(m, name, live > 0, at, 0.0, math.inf, nan_ok=True)
     for name in ("pcrb_d_final", "pcrb_alpha_final"):
         # NaN where the noise-free signal never crosses the threshold (the bound starts at that detection).
         if not (math.isnan(m[name]) or (math.isfinite(m[name]) and m[name] >= 0)):
@@ -179,17 +185,24 @@ def _check_metrics(m: Any, runs: int, duration: float, at: str) -> None:
             if not _equal(m[name], want):
                 raise _Bad(f"{at}.{name} is {_value(m[name])}, not {rmse} / {bound}")
     lower, upper = chi2_bounds(live, STATE_DIM)
-    if not (_equal(m["anees_lower"], float(lower)) and _equal(m["anees_upper"], float(upper))):
+    # scipy's inverse incomplete gamma may move in the last bits between versions: a relative 1e-9.
+    if not (_close(m["anees_lower"], float(lower)) and _close(m["anees_upper"], float(upper))):
         raise _Bad(f"{at}: anees_lower and anees_upper are not the 95 % interval of {live} live runs")
 
 
-def _nan_unless(m: Mapping[str, Any], name: str, present: bool, at: str, low: float, high: float) -> None:
+def _nan_unless(m: Mapping[str, Any], name: str, present: bool, at: str, low: float, high: float,
+                nan_ok: bool = False) -> None:
+    """``m[name]`` is NaN if not ``present``; else in ``[low, high]`` (finite unless ``high`` is inf), or NaN if
+    ``nan_ok``."""
     value = m[name]
     if not present:
         if not math.isnan(value):
             raise _Bad(f"{at}.{name} is {_value(value)}, where no run stands behind it (it must be NaN)")
-    elif not (math.isfinite(value) and low <= value <= high):
-        raise _Bad(f"{at}.{name} is {_value(value)}, not a finite value in [{low:g}, {high:g}]")
+    elif math.isnan(value):
+        if not nan_ok:
+            raise _Bad(f"{at}.{name} is NaN, though runs stand behind it")
+    elif not (low <= value <= high and (math.isfinite(value) or math.isinf(high))):
+        raise _Bad(f"{at}.{name} is {_value(value)}, not a value in [{low:g}, {high:g}]")
 
 
 def _whole(value: Any) -> bool:
@@ -202,6 +215,10 @@ def _real(value: Any) -> bool:
 
 def _equal(a: float, b: float) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
+
+
+def _close(a: float, b: float) -> bool:
+    return _equal(a, b) or (math.isfinite(a) and math.isfinite(b) and abs(a - b) <= 1e-9 * abs(b))
 
 
 def _same_inits(got: Any, want: list[list[float]]) -> bool:
