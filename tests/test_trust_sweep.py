@@ -201,8 +201,8 @@ def test_a_pipe_as_base_scenario_or_sweep_file_is_refused_before_it_is_read(tmp_
     os.mkfifo(tmp_path / "pipe.yaml")
     for target, message in ((sweep_file, "scenario: "), (tmp_path / "pipe.yaml", "pipe.yaml: ")):
         proc = subprocess.run([sys.executable, "-m", "electroloc.cli", "sweep", str(target), "--out",
-                               str(tmp_path / "out")], capture_output=True, text=True, timeout=60, cwd=tmp_path,
-                              env={**os.environ, "MPLBACKEND": "Agg"})
+                               str(tmp_path / "out")], capture_output=True, text=True, timeout=30, cwd=tmp_path,
+                              env={**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)})
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
         assert len(lines) == 1 and message in lines[0] and "is not a regular file" in lines[0], proc.stderr
