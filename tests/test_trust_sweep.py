@@ -327,3 +327,41 @@ def test_the_records_are_checked_again_when_published(tmp_path):
         collect(plan, store)
     assert info.value.file == str(target) and info.value.key == plan.units[3].key
     assert "\n" not in str(info.value)
+
+
+def test_any_change_to_a_record_is_a_valid_record_or_one_line(tmp_path):
+    """Random edits of every field (types, huge integers, NaN, inf, nesting): CellError or accepted, never a crash."""
+    import copy
+    import random
+
+    from electroloc.sweep.verify import check_record
+
+    sweep_file, out = _finished(tmp_path)
+    plan = plan_sweep(load_sweep(sweep_file))
+    store = CellStore(out)
+    originals = [(u, store.read(u.key)) for u in plan.units]
+    pool = [None, True, 0, 1, -1, 2, 10**400, 0.5, -0.0, float("nan"), float("inf"), -float("inf"), 1e308, "x",
+            "", [], [1.0], {}, {"a": 1}, [[2.5, 0.1]], "NaN"]
+    rng = random.Random(16)
+    refused = 0
+    for _ in range(600):
+        unit, original = rng.choice(originals)
+        record = copy.deepcopy(original)
+        for _ in range(rng.choice((1, 1, 2, 3))):
+            node, path = record, []
+            while isinstance(node, (dict, list)) and node and rng.random() < 0.7:
+                key = rng.choice(list(node)) if isinstance(node, dict) else rng.randrange(len(node))
+                if not isinstance(node[key], (dict, list)):
+                    break
+                path.append(key)
+                node = node[key]
+            if isinstance(node, dict) and node:
+                node[rng.choice(list(node))] = rng.choice(pool)
+            elif isinstance(node, list) and node:
+                node[rng.randrange(len(node))] = rng.choice(pool)
+        try:
+            check_record(record, unit.key, unit, plan.spec.runs, "f.json")
+        except CellError as exc:
+            assert "\n" not in str(exc) and len(str(exc)) < 600, str(exc)
+            refused += 1
+    assert refused > 500  # nearly every random edit is an impossible record

@@ -138,28 +138,28 @@ def _check_metrics(m: Any, runs: int, duration: float, at: str) -> None:
         if name in _COUNTS:
             if not _whole(value):
                 raise _Bad(f"{at}.{name} is {_value(value)}, not a whole number")
-        elif not _real(value):
-            raise _Bad(f"{at}.{name} is {_value(value)}, not a number")
+        elif name not in _SHARES and not isinstance(value, float):
+            # electroloc writes every other statistic as a float (NaN included); shares are checked below.
+            raise _Bad(f"{at}.{name} is {_value(value)}, not a number written as a float")
     if m["runs"] != runs:
-        raise _Bad(f"{at}.runs is {m['runs']}; the sweep has {runs}")
+        raise _Bad(f"{at}.runs is {_value(m['runs'])}; the sweep has {runs}")
     counts = {}
     for name in _SHARES:
         share = m[name]
-        k = round(share * runs) if math.isfinite(share) else -1
-        if not 0.0 <= share <= 1.0 or float(k) / runs != share:
+        if not isinstance(share, float) or not 0.0 <= share <= 1.0 or float(round(share * runs)) / runs != share:
             raise _Bad(f"{at}.{name} is {_value(share)}, not a share of {runs} runs (k / {runs}, in [0, 1])")
-        counts[name] = k
+        counts[name] = round(share * runs)
     if counts["share_true"] + counts["share_mirror"] + counts["share_none"] != runs:
         raise _Bad(f"{at}: share_true, share_mirror and share_none do not add up to 1")
     if counts["share_false_detection"] > counts["share_detected"]:
         raise _Bad(f"{at}: share_false_detection is larger than share_detected")
     detected, diverged = counts["share_detected"], counts["share_diverged"]
     if not 0 <= m["converged"] <= counts["share_true"]:
-        raise _Bad(f"{at}.converged is {m['converged']}, not between 0 and the {counts['share_true']} runs at the "
-                   "truth")
+        raise _Bad(f"{at}.converged is {_value(m['converged'])}, not between 0 and the {counts['share_true']} runs "
+                   "at the truth")
     live = m["live_final"]
     if not max(0, detected - diverged) <= live <= detected:
-        raise _Bad(f"{at}.live_final is {live}, not between the detected runs less the diverged ones and the "
+        raise _Bad(f"{at}.live_final is {_value(live)}, not between the detected runs less the diverged ones and the "
                    f"{detected} detected")
     limit = duration * (1 + 1e-9) + 1e-9
     _nan_unless(m, "detection_time_median", detected > 0, at, 0.0, limit)
@@ -209,10 +209,6 @@ def _whole(value: Any) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _real(value: Any) -> bool:
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
 def _equal(a: float, b: float) -> bool:
     return a == b or (math.isnan(a) and math.isnan(b))
 
@@ -225,7 +221,9 @@ def _same_inits(got: Any, want: list[list[float]]) -> bool:
     if not isinstance(got, list) or len(got) != len(want):
         return False
     for g, w in zip(got, want):
-        if not isinstance(g, list) or len(g) != len(w) or not all(_real(v) and v == x for v, x in zip(g, w)):
+        if not isinstance(g, list) or len(g) != len(w):
+            return False
+        if not all(isinstance(v, float) and v == x for v, x in zip(g, w)):
             return False
     return True
 
