@@ -65,7 +65,10 @@ def test_the_calibration_is_what_calibrate_writes(tmp_path):
     # The far field measured on the still segment is the bench's true one within its standard error.
     truth = 1.02 * 3.3069614516916e-3 + 2e-7
     far = table.loc["far_field_value"]
-    assert abs(far["value"] - truth) <= 2 * far["standard_error"]
+    # 0.5 standard errors here; the uncorrected mean of 0.2.0 was 1.0 below (the wall's -3e-8 A at 9 m).
+    assert abs(far["value"] - truth) <= 1 * far["standard_error"]
+    joint = table.loc["calibrated_free_value"]
+    assert abs(joint["value"] - truth) <= 2 * joint["standard_error"] and joint["standard_error"] < 1.5e-8
 
 
 def test_estimate_calibrated_detects_near_two_metres_uncalibrated_at_once(tmp_path):

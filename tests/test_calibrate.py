@@ -9,7 +9,9 @@ never together.
 
 from __future__ import annotations
 
+import dataclasses
 import math
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -74,8 +76,17 @@ def test_gain_and_offset_are_recovered_within_their_standard_errors(files, seed)
     assert cal.far_field["samples"] > 50
     assert within(cal.far_field["free"][0], free, cal.far_field["free_se"][0], 4)
     assert cal.far_field["free_se"][0] == pytest.approx(1e-8 / math.sqrt(cal.far_field["samples"]))
+    # The joint fit's free value, gain * g(inf) + offset, has the error its full covariance gives: a
+    # gain and an offset fitted together are correlated at nearly -1, so it is far below what the two
+    # standard errors alone would say (gain_se * g(inf) is 100 times larger here).
+    assert within(cal.free_value[0], free, cal.free_value_se[0], 4)
+    cov = np.asarray(cal.covariance)
+    assert cal.unknowns == ("gain[I]", "offset[I]") and cov.shape == (2, 2)
+    assert np.sqrt(np.diag(cov)) == pytest.approx([cal.gain_se[0], cal.offset_se[0]])
+    assert cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1]) < -0.99
+    assert cal.free_value_se[0] < 0.1 * cal.gain_se[0] * free
     frame = cal.to_frame()
-    assert list(frame["quantity"]) == ["gain", "offset", "far_field_value"]
+    assert list(frame["quantity"]) == ["gain", "offset", "calibrated_free_value", "far_field_value"]
     assert list(frame.columns) == ["quantity", "channel", "value", "standard_error", "unit"]
 
 
@@ -148,7 +159,7 @@ def test_on_exact_physics_eq6_absorbs_its_wall_error_in_the_gain(monkeypatch, tm
                                             r"it belongs to another parameter set"):
         apply_calibration(tmp_path / "cal.yaml", "two-spheres-exact", model, PHYS | {"wall_reflection": 1.0}, {},
                           "observers[0].calibration", "cfg.yaml")
-    params, response = apply_calibration(tmp_path / "cal.yaml", "two-spheres-exact", model,
+    params, response, _ = apply_calibration(tmp_path / "cal.yaml", "two-spheres-exact", model,
                                          PHYS | {"wall_reflection": 1.0}, yaml.safe_load(TINY_YAML),
                                          "observers[0].calibration", "cfg.yaml")
     assert response.gain == cal.gain
@@ -305,3 +316,104 @@ def test_calibrate_refuses_a_log_without_truth_with_exit_2(files, tmp_path):
     assert result.output.strip() == (f"electroloc: error: {path}: columns d, alpha: a calibration log needs the "
                                      "truth columns d and alpha")
     assert not out.exists()
+
+
+# ------------------------------------------------------- the file reads back
+def test_every_string_the_file_holds_reads_back_as_written(files, tmp_path):
+    """A digest beginning '0b' (1 log in 256) or made of digits and one 'e' is a string, not a number."""
+    from hypothesis import HealthCheck, given, settings
+    from hypothesis import strategies as st
+
+    sc, cfg = files
+    cal = calibrate(electroloc.simulate(sc).log("two-spheres"), cfg, "two-spheres")
+    hexdigest = st.text(alphabet="0123456789abcdef", min_size=64, max_size=64)
+    tricky = st.sampled_from(["0b" + "1" * 62, "0b12" + "a" * 60, "1e5" + "0" * 61, "0" * 64, "010", "0x1f",
+                              "1:30", "true", "null", "~", ".nan", "-.inf", "yes", "1_000", "'", '"', "#x"])
+    names = st.text(alphabet=st.characters(blacklist_categories=("Cs", "Cc")), min_size=1, max_size=40)
+
+    @settings(max_examples=150, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+    @given(sha=st.one_of(hexdigest, tricky), name=st.one_of(names, tricky), version=st.one_of(names, tricky),
+           gain=st.floats(1e-6, 1e6), offset=st.floats(-1.0, 1.0, allow_subnormal=False))
+    def roundtrip(sha, name, version, gain, offset):
+        made = dataclasses.replace(cal, log_sha256=sha, log=name, version=version, distribution=version,
+                                   gain=(gain,), offset=(offset,))
+        path = write_calibration(made, tmp_path / "cal.yaml")
+        back = read_calibration(path)
+        assert (back.log_sha256, back.log, back.version, back.distribution) == (sha, Path(name).name, version,
+                                                                                version)
+        assert back.gain == (gain,) and back.offset == (offset,)
+        assert back.covariance == made.covariance and back.unknowns == made.unknowns
+        assert back.free_value == made.free_value and back.free_value_se == made.free_value_se
+        assert back.far_field == made.far_field
+
+    roundtrip()
+
+
+def test_the_calibrated_free_values_variance_inflates_the_default_R_only(files, tmp_path):
+    sc, cfg = files
+    cal = calibrate(electroloc.simulate(sc).log("two-spheres"), cfg, "two-spheres")
+    write_calibration(cal, tmp_path / "cal.yaml")
+    noise = 1e-8
+    config = tmp_path / "c.yaml"
+    config.write_text(CONFIG + "    calibration: cal.yaml\n")
+    R = load_config(config).observers[0].R
+    assert R[0][0] == pytest.approx(noise**2 + cal.free_value_se[0] ** 2, rel=1e-12)
+    assert cal.free_value_se[0] ** 2 > 1e-3 * noise**2  # large enough that the test sees it
+    # An explicit R is the user's; free values given as a mapping replace the calibration's offsets.
+    config.write_text(CONFIG + "    calibration: cal.yaml\n    R: [2.0e-16]\n")
+    assert load_config(config).observers[0].R[0][0] == 2.0e-16
+    config.write_text(CONFIG + "    calibration: cal.yaml\n    free_value: {I: 3.4e-3}\n")
+    assert load_config(config).observers[0].R[0][0] == pytest.approx(noise**2, rel=1e-12)
+    # A format-1 file (no covariance) is still read and inflates nothing.
+    doc = yaml.safe_load((tmp_path / "cal.yaml").read_text())
+    for key in ("covariance", "free_value"):
+        doc.pop(key)
+    doc["far_field"].pop("wall_correction")
+    doc["electroloc_calibration"] = 1
+    (tmp_path / "cal.yaml").write_text(yaml.safe_dump(doc))
+    config.write_text(CONFIG + "    calibration: cal.yaml\n")
+    assert load_config(config).observers[0].R[0][0] == pytest.approx(noise**2, rel=1e-12)
+    assert read_calibration(tmp_path / "cal.yaml").covariance is None
+
+
+@pytest.mark.parametrize("edit, key", [
+    (lambda d: d["covariance"].update(matrix=[[1.0, 2.0], [2.0, 1.0]]), "covariance.matrix"),
+    (lambda d: d["covariance"].update(matrix=[[1.0, 0.0]]), "covariance.matrix"),
+    (lambda d: d["covariance"].update(unknowns=["gain[I]", "colour"]), "covariance.unknowns"),
+    (lambda d: d["free_value"]["se"].update(I=-1.0), "free_value.se"),
+    (lambda d: d.update(electroloc_calibration=True), "electroloc_calibration"),
+])
+def test_a_malformed_covariance_is_one_line_naming_the_key(files, tmp_path, edit, key):
+    sc, cfg = files
+    cal = calibrate(electroloc.simulate(sc).log("two-spheres"), cfg, "two-spheres")
+    path = write_calibration(cal, tmp_path / "cal.yaml")
+    doc = yaml.safe_load(path.read_text())
+    edit(doc)
+    path.write_text(yaml.safe_dump(doc))
+    with pytest.raises(ScenarioError) as info:
+        read_calibration(path)
+    assert info.value.key == key and "\n" not in str(info.value)
+
+
+def test_the_far_field_value_takes_out_the_walls_remaining_signal(tmp_path):
+    """Far from the wall but not infinitely far: the segment's mean is corrected by the model's wall term.
+
+    A noise-free truth of the model's form (eq. 6, the instrument's gain and offset) held 6 m from the
+    wall, where the wall adds ~1e-7 A, below a tenth of the 2e-6 A noise the configuration states: the
+    raw mean of the segment is off by that signal, the corrected value is right to the 6e-12 A that
+    fitting a gain without an offset leaves (the gain absorbs the offset, 6e-5 of the current).
+    """
+    (tmp_path / "log.yaml").write_text(LOG.replace("d: 30.0", "d: 6.0").replace("V: 2.0", "V: 0.0")
+                                       .replace("noise: {I: 1.0e-8}", "noise: {I: 0.0}"))
+    (tmp_path / "cfg.yaml").write_text(CONFIG.replace("noise: {I: 1.0e-8}", "noise: {I: 2.0e-6}"))
+    log = electroloc.simulate(electroloc.load_scenario(tmp_path / "log.yaml")).log("two-spheres")
+    cfg = load_config(tmp_path / "cfg.yaml")
+    free = GAIN * eq6(np.inf, 0.0, PHYS) + OFFSET
+    raw = GAIN * eq6(6.0, 0.3, PHYS) + OFFSET
+    assert abs(raw - free) > 3e-8  # the wall is still there
+    with pytest.raises(ScenarioError):  # gain and offset are not identifiable from one point...
+        calibrate(log, cfg, "two-spheres", ("gain", "offset"))
+    cal = calibrate(log, cfg, "two-spheres", ("gain",))  # ...a gain alone is, with the far field's offset
+    assert cal.far_field["samples"] == log.n_samples
+    assert cal.far_field["free"][0] == pytest.approx(free, abs=1e-11)
+    assert cal.far_field["wall_correction"][0] == pytest.approx(raw - free, rel=1e-4)

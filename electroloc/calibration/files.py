@@ -33,7 +33,37 @@ from .fit import CALIBRATION_PARAMETERS, PHYSICAL_FIT, Calibration
 
 __all__ = ["FORMAT_VERSION", "apply_calibration", "read_calibration", "write_calibration"]
 
-FORMAT_VERSION = 1
+#: Format 2 adds the fitted unknowns' covariance and the calibrated free value; format 1 files are
+#: still read (without them, so an observer's R is not inflated).
+FORMAT_VERSION = 2
+READ_VERSIONS = (1, 2)
+
+
+class _Quoted(str):
+    """A string value the file writes in quotes, so that no reader takes it for a number or a boolean."""
+
+
+def _quote_strings(value: Any) -> Any:
+    # Keys stay plain (they are electroloc's own names); every string *value* is quoted: a digest
+    # such as '0b12...' or '1e5...' written plain is a number, or an ambiguous one, to a YAML reader.
+    if isinstance(value, Mapping):
+        return {k: _quote_strings(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_quote_strings(v) for v in value]
+    if isinstance(value, str):
+        return _Quoted(value)
+    return value
+
+
+def _dumper():
+    import yaml
+
+    class Dumper(yaml.SafeDumper):
+        pass
+
+    Dumper.add_representer(_Quoted, lambda dumper, v: dumper.represent_scalar("tag:yaml.org,2002:str", str(v),
+                                                                               style='"'))
+    return Dumper
 
 
 def calibration_text(cal: Calibration) -> str:
@@ -50,17 +80,25 @@ def calibration_text(cal: Calibration) -> str:
         "channels": {c: {"gain": float(cal.gain[j]), "gain_se": float(cal.gain_se[j]),
                          "offset": float(cal.offset[j]), "offset_se": float(cal.offset_se[j])}
                      for j, c in enumerate(cal.channels)},
+        "free_value": None if cal.free_value is None or cal.free_value_se is None else {
+            "value": {c: float(v) for c, v in zip(cal.channels, cal.free_value)},
+            "se": {c: float(v) for c, v in zip(cal.channels, cal.free_value_se)}},
+        "covariance": None if not cal.covariance else {
+            "unknowns": list(cal.unknowns), "matrix": [[float(v) for v in row] for row in cal.covariance]},
         "far_field": None if not cal.far_field else {
             "samples": int(cal.far_field["samples"]),
             "free": {c: float(v) for c, v in zip(cal.channels, cal.far_field["free"])},
-            "free_se": {c: float(v) for c, v in zip(cal.channels, cal.far_field["free_se"])}},
+            "free_se": {c: float(v) for c, v in zip(cal.channels, cal.far_field["free_se"])},
+            "wall_correction": {c: float(v) for c, v in zip(cal.channels, cal.far_field.get(
+                "wall_correction", (0.0,) * len(cal.channels)))}},
         "fit": {"samples": int(cal.samples), "reduced_chi2": float(cal.reduced_chi2),
                 "residual_rms": {c: float(v) for c, v in zip(cal.channels, cal.residual_rms)}},
         "log": {"file": Path(cal.log).name if cal.log else None, "sha256": cal.log_sha256},
     }
     header = ("# electroloc calibration (docs/calibration.md): y = gain * model + offset per channel.\n"
               "# Written by `electroloc calibrate`; apply it with `calibration: <this file>` in an observer.\n")
-    return header + yaml.safe_dump(doc, sort_keys=False, default_flow_style=False)
+    return header + yaml.dump(_quote_strings(doc), Dumper=_dumper(), sort_keys=False, default_flow_style=False,
+                              allow_unicode=True)
 
 
 def write_calibration(cal: Calibration, path: str | Path) -> Path:
@@ -78,18 +116,19 @@ def read_calibration(path: str | Path) -> Calibration:
     ScenarioError
         Naming the file and the key.
     """
+    from ..errors import shown
     from ..scenario.schema import Reader, number
     from ..scenario.yamlio import load_yaml
 
     file = str(path)
     data = load_yaml(path, "calibration file")
     r = Reader(file, data)
-    r.check_keys(("electroloc_calibration", "sensor", "provider", "fitted", "parameters", "parameter_se",
-                  "channels", "far_field", "fit", "log"))
     version = r.raw("electroloc_calibration")
-    if version != FORMAT_VERSION:
-        raise r.error("electroloc_calibration", f"format {version!r} is not the one this electroloc reads "
-                                                f"({FORMAT_VERSION})")
+    if version not in READ_VERSIONS or isinstance(version, bool):
+        raise r.error("electroloc_calibration", f"format {shown(version)} is not one this electroloc reads "
+                                                f"({', '.join(map(str, READ_VERSIONS))})")
+    r.check_keys(("electroloc_calibration", "sensor", "provider", "fitted", "parameters", "parameter_se",
+                  "channels", "far_field", "fit", "log") + (("free_value", "covariance") if version >= 2 else ()))
     sensor = r.raw("sensor")
     if not isinstance(sensor, str):
         raise r.error("sensor", "must be a sensor name")
@@ -118,11 +157,27 @@ def read_calibration(path: str | Path) -> Calibration:
     far = None
     if r.has("far_field") and r.data["far_field"] is not None:
         fr = r.sub("far_field")
-        fr.check_keys(("samples", "free", "free_se"))
+        fr.check_keys(("samples", "free", "free_se") + (("wall_correction",) if version >= 2 else ()))
         free_r, se_r = fr.sub("free"), fr.sub("free_se")
         far = {"samples": int(number(file, fr.key("samples"), fr.raw("samples"))),
                "free": tuple(number(file, free_r.key(c), free_r.raw(c)) for c in channels),
                "free_se": tuple(number(file, se_r.key(c), se_r.raw(c)) for c in channels)}
+        if fr.has("wall_correction"):
+            wr = fr.sub("wall_correction")
+            far["wall_correction"] = tuple(number(file, wr.key(c), wr.raw(c)) for c in channels)
+    free_value = free_value_se = None
+    if r.has("free_value") and r.data["free_value"] is not None:
+        vr = r.sub("free_value")
+        vr.check_keys(("value", "se"))
+        val_r, vse_r = vr.sub("value"), vr.sub("se")
+        free_value = tuple(number(file, val_r.key(c), val_r.raw(c)) for c in channels)
+        free_value_se = tuple(number(file, vse_r.key(c), vse_r.raw(c)) for c in channels)
+        if any(v < 0 for v in free_value_se):
+            raise vr.error("se", "every standard error must be >= 0")
+    unknowns: tuple[str, ...] = ()
+    covariance = None
+    if r.has("covariance") and r.data["covariance"] is not None:
+        covariance, unknowns = _read_covariance(r.sub("covariance"), file, channels)
     fit_r = r.sub("fit", {})
     chi2 = number(file, fit_r.key("reduced_chi2"), fit_r.raw("reduced_chi2", math.nan)) \
         if fit_r.has("reduced_chi2") else math.nan
@@ -135,12 +190,49 @@ def read_calibration(path: str | Path) -> Calibration:
                        tuple(vals["offset_se"]), parameters, parameter_se, tuple(fitted), chi2, rms, samples, far,
                        str(prov.get("distribution", "?")), str(prov.get("version", "?")),
                        log.get("file") if isinstance(log, Mapping) else None,
-                       log.get("sha256") if isinstance(log, Mapping) else None)
+                       log.get("sha256") if isinstance(log, Mapping) else None,
+                       unknowns, covariance, free_value, free_value_se)
+
+
+def _read_covariance(cr, file: str, channels: tuple[str, ...]):
+    """The ``covariance`` block: its unknowns' names and a symmetric positive semi-definite matrix."""
+    import numpy as np
+
+    from ..scenario.schema import number
+
+    cr.check_keys(("unknowns", "matrix"))
+    names = cr.raw("unknowns")
+    allowed = {f"{q}[{c}]" for q in ("gain", "offset") for c in channels} | set(PHYSICAL_FIT)
+    if (not isinstance(names, list) or not names or len(set(map(str, names))) != len(names)
+            or any(not isinstance(n, str) or n not in allowed for n in names)):
+        raise cr.error("unknowns", f"must be a list of distinct names from {', '.join(sorted(allowed))}")
+    rows = cr.raw("matrix")
+    k = len(names)
+    if not isinstance(rows, list) or len(rows) != k or any(not isinstance(row, list) or len(row) != k
+                                                            for row in rows):
+        raise cr.error("matrix", f"must be a {k} x {k} matrix (one row per unknown)")
+    matrix = np.array([[number(file, cr.key(f"matrix[{i}][{j}]"), v) for j, v in enumerate(row)]
+                       for i, row in enumerate(rows)], dtype=np.float64)
+    scale = np.sqrt(np.abs(np.diag(matrix))) + 1e-300
+    if (not np.allclose(matrix, matrix.T, rtol=1e-9, atol=0.0)
+            or np.linalg.eigvalsh(matrix / np.outer(scale, scale)).min() < -1e-9):
+        raise cr.error("matrix", "must be a symmetric positive semi-definite covariance")
+    return tuple(tuple(float(v) for v in row) for row in matrix), tuple(names)
 
 
 def apply_calibration(path: str | Path, sensor: str, model, physical: Mapping[str, Any], own: Mapping[str, Any],
                       key: str, file: str):
-    """The physical parameters and response an observer gets from a calibration file.
+    """The physical parameters, response and measurement variance an observer gets from a calibration file.
+
+    Returns
+    -------
+    physical : dict
+        The observer's physical parameters with the fitted ones replaced.
+    response : Response
+        The gain and offset per channel.
+    variance : tuple of float
+        Per channel (A^2): the square of the calibrated free value's standard
+        error (0 for a format-1 file), which the observer's default ``R`` adds.
 
     Raises
     ------
@@ -173,4 +265,4 @@ def apply_calibration(path: str | Path, sensor: str, model, physical: Mapping[st
     for name in PHYSICAL_FIT:
         if name in cal.fitted:
             out[name] = float(cal.parameters[name])
-    return out, Response(tuple(cal.gain), tuple(cal.offset))
+    return out, Response(tuple(cal.gain), tuple(cal.offset)), tuple(v * v for v in (cal.free_value_se or (0.0,) * len(cal.channels)))

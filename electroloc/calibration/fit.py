@@ -24,6 +24,7 @@ standard error.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -73,6 +74,20 @@ class Calibration:
         Samples used.
     log : str or None, log_sha256 : str or None
         The calibration log.
+    unknowns : tuple of str
+        The fitted unknowns in the order of ``covariance``: ``gain[<channel>]``,
+        ``offset[<channel>]`` and the physical parameters' names.
+    covariance : tuple of tuples of float, or None
+        Their full covariance (units: 1 for a gain, A for an offset, the
+        parameter's for a physical parameter; products of those off the
+        diagonal). A gain and an offset fitted together are correlated at
+        nearly -1, so the standard errors alone say little about the
+        calibrated model; :meth:`free_value_variance` uses the whole matrix.
+        ``None`` for a file of format 1, which did not store it.
+    free_value, free_value_se : tuple of float, or None
+        Per channel (A): the calibrated model's far-field value
+        ``gain * g(inf; p) + offset`` and its standard error from the full
+        covariance; an observer's default ``R`` adds its square (docs/calibration.md).
     """
 
     sensor: str
@@ -92,6 +107,10 @@ class Calibration:
     version: str = "?"
     log: str | None = None
     log_sha256: str | None = None
+    unknowns: tuple[str, ...] = ()
+    covariance: tuple[tuple[float, ...], ...] | None = None
+    free_value: tuple[float, ...] | None = None
+    free_value_se: tuple[float, ...] | None = None
     residuals: np.ndarray | None = field(default=None, repr=False, compare=False)
     t: np.ndarray | None = field(default=None, repr=False, compare=False)
     d: np.ndarray | None = field(default=None, repr=False, compare=False)
@@ -101,6 +120,40 @@ class Calibration:
         from ..sensor import Response
 
         return Response(tuple(self.gain), tuple(self.offset))
+
+    def free_value_variance(self, model) -> tuple[float, ...]:
+        """The variance of each channel's calibrated free value ``gain * g(inf; p) + offset`` (A^2).
+
+        First order in the fitted unknowns, with their full covariance: the
+        gradient is ``g(inf)`` for a gain, 1 for an offset and ``gain * dg(inf)/dp``
+        (a central difference) for a physical parameter. Zeros when the file
+        holds no covariance (format 1).
+
+        Parameters
+        ----------
+        model : SensorModel
+            The calibrated sensor model (its ``bind`` and ``free_values``).
+        """
+        m = len(self.channels)
+        if not self.covariance or not self.unknowns:
+            return (0.0,) * m
+        cov = np.asarray(self.covariance, dtype=np.float64)
+        params = dict(self.parameters)
+        free = np.asarray(model.bind(params).free_values(), dtype=np.float64)
+        grad = np.zeros((m, len(self.unknowns)))
+        for k, name in enumerate(self.unknowns):
+            if name.startswith("gain["):
+                c = self.channels.index(name[5:-1])
+                grad[c, k] = free[c]
+            elif name.startswith("offset["):
+                grad[self.channels.index(name[7:-1]), k] = 1.0
+            else:
+                step = 1e-6 * abs(float(params[name])) or 1e-9
+                up = np.asarray(model.bind({**params, name: float(params[name]) + step}).free_values())
+                down = np.asarray(model.bind({**params, name: float(params[name]) - step}).free_values())
+                grad[:, k] = np.asarray(self.gain) * (up - down) / (2.0 * step)
+        variance = np.einsum("ck,kl,cl->c", grad, cov, grad)
+        return tuple(float(max(v, 0.0)) for v in variance)
 
     def to_frame(self):
         """One row per fitted quantity: ``quantity, channel, value, standard_error, unit``."""
@@ -118,6 +171,9 @@ class Calibration:
         for p in PHYSICAL_FIT:
             if p in self.fitted:
                 rows.append((p, "", float(self.parameters[p]), float(self.parameter_se[p]), units[p]))
+        if self.free_value is not None and self.free_value_se is not None:
+            for j, c in enumerate(self.channels):
+                rows.append(("calibrated_free_value", c, self.free_value[j], self.free_value_se[j], "A"))
         if self.far_field:
             for j, c in enumerate(self.channels):
                 rows.append(("far_field_value", c, self.far_field["free"][j], self.far_field["free_se"][j], "A"))
@@ -289,20 +345,27 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
     param_se = {p: float(se[k + i]) for i, p in enumerate(physical)}
     resid = predicted(sol.x) - y
 
-    # The far-field segment: where the model's wall signal is below sigma / 10.
-    free_model = np.asarray(model.bind(params).free_values())
+    # The far-field segment: where the model's wall signal is below sigma / 10. Even there the wall
+    # is not absent (9 m from the aquarium's wall it still adds -3e-8 A, 1.5 standard errors of a
+    # 270-sample mean), so the model's own wall signal, at the fitted gain, is taken out of each
+    # sample before averaging: what is left is the model's error on a signal already below sigma / 10.
+    bound_fit = model.bind(params)
+    free_model = np.asarray(bound_fit.free_values(), dtype=np.float64)
+    wall_model = np.asarray(bound_fit.measure(d, alpha), dtype=np.float64) - free_model
     j = channels.index(model.detection)
-    wall = np.abs(model.bind(params).measure(d, alpha)[:, j] - free_model[j])
-    far = wall < 0.1 * sigma[j]
+    far = np.abs(wall_model[:, j]) < 0.1 * sigma[j]
     far_field = None
     if far.sum() >= 10:
-        mean = y[far].mean(axis=0)
+        correction = (gain * wall_model[far]).mean(axis=0)
+        mean = y[far].mean(axis=0) - correction
         far_field = {"samples": int(far.sum()), "free": tuple(float(v) for v in mean),
-                     "free_se": tuple(float(v) for v in sigma / math.sqrt(far.sum()))}
+                     "free_se": tuple(float(v) for v in sigma / math.sqrt(far.sum())),
+                     "wall_correction": tuple(float(v) for v in correction)}
         if "offset" not in fit:
             # No fitted offset: the far field gives it (gain applied to the model's free value).
             offset = mean - gain * free_model
             offset_se = sigma / math.sqrt(far.sum())
+    unknown_cov = cov * np.outer(scale, scale)
     sha = None
     if log.path:
         import hashlib
@@ -311,12 +374,20 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
             sha = hashlib.sha256(open(log.path, "rb").read()).hexdigest()
         except OSError:
             sha = None
-    return Calibration(
+    result = Calibration(
         sensor=sensor, channels=tuple(channels), gain=tuple(float(v) for v in gain),
         gain_se=tuple(float(v) for v in gain_se), offset=tuple(float(v) for v in offset),
         offset_se=tuple(float(v) for v in offset_se), parameters=dict(model.check_params(params)),
         parameter_se=param_se, fitted=fit, reduced_chi2=chi2,
         residual_rms=tuple(float(v) for v in np.sqrt(np.mean(resid**2, axis=0))), samples=int(n),
         far_field=far_field, distribution=model.distribution, version=model.version, log=log.path, log_sha256=sha,
+        unknowns=tuple(names), covariance=tuple(tuple(float(v) for v in row) for row in unknown_cov),
+        free_value=tuple(float(v) for v in gain * free_model + offset),
         residuals=resid / sigma, t=log.t[rows], d=d,
     )
+    if "offset" not in fit and far_field:
+        # The offset was set so that the calibrated free value is the far-field mean: its error is the mean's.
+        free_se = tuple(far_field["free_se"])
+    else:
+        free_se = tuple(math.sqrt(v) for v in result.free_value_variance(model))
+    return dataclasses.replace(result, free_value_se=free_se)

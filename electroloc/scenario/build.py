@@ -643,9 +643,11 @@ def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odo
     physical = dict(params)
     response = Response.identity(len(model.channels))
     calibration = None
+    calibration_variance = (0.0,) * len(model.channels)
     if r.has("calibration"):
         path = resolve_input_file(file, r.key("calibration"), base, r.raw("calibration"), "calibration file")
-        physical, response = apply_calibration(path, sensor_name, model, physical, own, r.key("calibration"), file)
+        physical, response, calibration_variance = apply_calibration(path, sensor_name, model, physical, own,
+                                                                     r.key("calibration"), file)
         calibration = str(path)
         input_files.append(str(path))
     try:
@@ -689,8 +691,12 @@ def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odo
     m = len(model.channels)
     P0 = _matrix(file, r.key("P0"), r.raw("P0", [list(row) for row in DEFAULT_P0]), 2, covariance=True)
     Q = _matrix(file, r.key("Q"), r.raw("Q", [list(row) for row in DEFAULT_Q]), 2, covariance=True)
-    # The filter reads raw measurements, so R is the instrument's noise, whatever the response.
-    default_R = [noise[c] ** 2 for c in model.channels]
+    # The filter reads raw measurements, so R is the instrument's noise, whatever the response; a
+    # calibration adds the variance of the calibrated free value it gives (its own offsets only: a
+    # free_value mapping or 'truth' replaces them), an error the filter cannot average away.
+    own_offsets = not isinstance(free_value, Mapping) and free_value == "model"
+    default_R = [noise[c] ** 2 + (calibration_variance[j] if own_offsets else 0.0)
+                 for j, c in enumerate(model.channels)]
     if not r.has("R") and min(default_R) <= 0:
         raise r.error("R", "needed: a channel's noise is 0, so the default R = diag(noise^2) is singular")
     R = _matrix(file, r.key("R"), r.raw("R", default_R), m, covariance=True)
