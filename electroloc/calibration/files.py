@@ -265,4 +265,5 @@ def apply_calibration(path: str | Path, sensor: str, model, physical: Mapping[st
     for name in PHYSICAL_FIT:
         if name in cal.fitted:
             out[name] = float(cal.parameters[name])
-    return out, Response(tuple(cal.gain), tuple(cal.offset)), tuple(v * v for v in (cal.free_value_se or (0.0,) * len(cal.channels)))
+    variance = tuple(v * v for v in (cal.free_value_se or (0.0,) * len(cal.channels)))
+    return out, Response(tuple(cal.gain), tuple(cal.offset)), variance
