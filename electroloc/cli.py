@@ -239,35 +239,23 @@ def sensors(check: bool) -> None:
     distributions provide is listed as ambiguous, with each provider as
     name@distribution.
     """
-    from .errors import ElectrolocError as _Error
-    from .plugins import SENSOR_GROUP, list_plugins, load_sensor
+    from .plugin_isolation import one_line
+    from .plugins import SENSOR_GROUP, describe_plugins
 
-    infos = list_plugins(SENSOR_GROUP)
-    if not infos:
+    described = describe_plugins(SENSOR_GROUP, check)
+    if not described:
         click.echo("no sensor plugins installed (entry-point group electroloc.sensors)")
         return
-    defaults = {"conductivity": 0.01, "tension": 1.0, "radius": 0.05, "spacing": 1.0}
-    for info in infos:
-        click.echo(f"{info.name}  ({info.distribution} {info.version})")
-        if info.error is not None:
-            click.echo(f"    BROKEN: {info.error}")
+    for info, about in described:
+        click.echo(f"{one_line(info.name)}  ({one_line(info.distribution)} {one_line(info.version)})")
+        if about.get("error") is not None:
+            click.echo(f"    BROKEN: {one_line(about['error'])}")
             continue
-        try:
-            model = load_sensor(info.name)
-            kind = "symbolic" if model.supports("symbolic") else "numeric (tabulated)"
-            own = ", ".join(f"{p.key} ({p.unit}, default {p.default:g})" for p in model.own_parameters())
-            if model.supports("symbolic"):
-                _ = model.symbolic  # expressions() runs, guarded
-            if check and model.supports("symbolic"):
-                model.free_values(defaults)
-        except _Error as exc:
-            click.echo(f"    BROKEN: {exc}")
-            continue
-        click.echo(f"    kind: {kind}")
-        click.echo(f"    channels: {', '.join(info.obj.channels)}")
-        if own:
-            click.echo(f"    parameters: {own}")
-        click.echo(f"    {info.obj.description}")
+        click.echo(f"    kind: {about['kind']}")
+        click.echo(f"    channels: {', '.join(about['channels'])}")
+        if about.get("parameters"):
+            click.echo(f"    parameters: {one_line(about['parameters'])}")
+        click.echo(f"    {one_line(about['description'] or '')}")
 
 
 @main.command()

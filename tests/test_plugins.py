@@ -123,8 +123,9 @@ def test_builtins_are_found_through_their_entry_points(plugin_state):
     for name, info in (("two-spheres", infos["two-spheres"]), ("four-hemispheres", infos["four-hemispheres"])):
         assert info.error is None
         assert info.version == metadata.version(info.distribution)
-        assert info.obj.name == name
-    assert infos["four-hemispheres"].obj.channels == ("I", "dI_front", "dI_rear")
+        assert info.obj is None  # discovery imports nothing
+        assert plugins.load(SENSOR_GROUP, name).obj.name == name
+    assert plugins.load(SENSOR_GROUP, "four-hemispheres").obj.channels == ("I", "dI_front", "dI_rear")
     assert {"two-spheres", "four-hemispheres"} <= set(electroloc.sensor_names())
 
 
@@ -185,18 +186,23 @@ def test_a_working_plugin_is_discovered_and_computes(plugin_state, tmp_path):
         electroloc.load_sensor("two-spheres")
 
 
-def test_broken_plugins_warn_by_name_and_do_not_crash_the_host(mixed):
-    with pytest.warns(PluginWarning) as caught:
-        found = plugins.discover(SENSOR_GROUP)
-    messages = [str(w.message) for w in caught]
-    assert any("'broken-import'" in m and "RuntimeError: calibration table not found" in m for m in messages)
-    assert any("'not-a-model'" in m and "is not a SensorModel subclass" in m for m in messages)
-    assert any("'wrong-name'" in m and "'something-else'" in m for m in messages)
-    assert len(messages) == 3
-    assert found["head-only"].error is None
-    assert found["broken-import"].error == "RuntimeError: calibration table not found"
-    assert found["broken-import"].obj is None and found["broken-import"].distribution == "electroloc-test-mixed"
-    assert found["not-a-model"].error.startswith("TypeError: <function helper")
+def test_broken_plugins_are_named_when_used_and_do_not_crash_the_host(mixed):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", PluginWarning)
+        found = plugins.discover(SENSOR_GROUP)  # the metadata only: nothing fails yet
+    assert all(info.error is None and info.obj is None for info in found.values())
+    assert not {"t_mixed_ok", "t_mixed_raises", "t_mixed_plain", "t_mixed_named"} & set(sys.modules)
+    errors = {}
+    for name in ("broken-import", "not-a-model", "wrong-name"):
+        with pytest.raises(PluginError) as info:
+            plugins.load(SENSOR_GROUP, name)
+        errors[name] = str(info.value)
+    assert errors["broken-import"] == ("sensor plugin 'broken-import' (electroloc-test-mixed 0.3.1) did not load: "
+                                       "RuntimeError: calibration table not found")
+    assert "TypeError: <function helper" in errors["not-a-model"]
+    assert "'something-else'" in errors["wrong-name"]
+    assert plugins.load(SENSOR_GROUP, "head-only").error is None
+    # Known to fail once used: left out of the names, and of the unknown-name message.
     assert electroloc.sensor_names() == ["head-only"]
     # The working plugin still computes.
     assert (electroloc.load_sensor("head-only").measure(1.0, 0.0, PARAMS)[0]
@@ -212,11 +218,9 @@ def test_broken_plugins_warn_by_name_and_do_not_crash_the_host(mixed):
     ],
 )
 def test_loading_a_broken_plugin_raises_plugin_error(mixed, name, reason):
-    with pytest.warns(PluginWarning):
-        plugins.discover(SENSOR_GROUP)
     with pytest.raises(PluginError) as info:
         electroloc.load_sensor(name)
-    assert f"sensor plugin '{name}' is installed but failed to load" in str(info.value)
+    assert f"sensor plugin '{name}' (electroloc-test-mixed 0.3.1) did not load: " in str(info.value)
     assert reason in str(info.value)
 
 
@@ -424,11 +428,12 @@ def test_incomplete_plugins_are_reported_broken_not_crashing(monkeypatch):
     monkeypatch.setattr(pl, "_entry_points", lambda group: eps.get(group, []))
     pl.refresh()
     try:
-        (sensor,) = pl.list_plugins(pl.SENSOR_GROUP)
-        (filt,) = pl.list_plugins(pl.OBSERVER_GROUP)
-        assert sensor.error == "TypeError: does not define expressions()"
-        assert filt.error == "TypeError: does not define update()"
-        with pytest.raises(PluginError, match="failed to load: TypeError: does not define update"):
+        ((sensor, about),) = pl.describe_plugins(pl.SENSOR_GROUP)
+        ((filt, filter_about),) = pl.describe_plugins(pl.OBSERVER_GROUP)
+        assert (sensor.name, filt.name) == ("no-expressions", "no-update")
+        assert about["error"] == "TypeError: does not define expressions()"
+        assert filter_about["error"] == "TypeError: does not define update()"
+        with pytest.raises(PluginError, match="did not load: TypeError: does not define update"):
             pl.load_observer("no-update")
     finally:
         pl.refresh()
