@@ -21,11 +21,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from . import metrics
-from .errors import ScenarioError
+from .errors import ElectrolocError, PluginError, ScenarioError
 from .logs import Log
 from .motion import StepInputs, wrap_angle
 from .observers.base import FilterProblem, FilterResult, run_filter
-from .plugins import load_observer
+from .plugins import OBSERVER_GROUP, load
 from .scenario import ObserverSpec, Scenario
 
 __all__ = [
@@ -122,7 +122,17 @@ def build_filter(config: Scenario, spec: ObserverSpec, log: Log | None = None, s
     dts = np.diff(log.t)
     dt = float(dts[0]) if np.ptp(dts) <= 1e-12 * abs(dts[0]) else dts
     problem = FilterProblem(sensor, dt, steps, spec.matrix("Q"), spec.matrix("R"), (*spec.input_noise,))
-    return load_observer(spec.filter)(problem, spec.options)
+    info = load(OBSERVER_GROUP, spec.filter)
+    try:
+        filt = info.obj(problem, spec.options)
+    except (KeyboardInterrupt, ElectrolocError):
+        raise
+    except BaseException as exc:  # noqa: BLE001 - a plugin's failure is one line naming it, never a traceback
+        reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:200] if str(exc) else type(exc).__name__
+        raise PluginError(f"filter plugin '{spec.filter}' ({info.distribution} {info.version}) failed in "
+                          f"__init__(): {reason}") from exc
+    filt.plugin = f"filter plugin '{spec.filter}' ({info.distribution} {info.version})"
+    return filt
 
 
 @dataclass(frozen=True)

@@ -158,7 +158,13 @@ def _load_guarded(ep: metadata.EntryPoint) -> Any:
         raise RuntimeError(f"{type(exc).__name__} raised at import ({exc})") from None
 
 
+class _Failed(Exception):
+    """A refusal already in words (a probe's answer, or replaced functions)."""
+
+
 def _reason(exc: BaseException) -> str:
+    if isinstance(exc, _Failed):
+        return str(exc)
     return f"{type(exc).__name__}: {exc}".splitlines()[0][:300] if str(exc) else type(exc).__name__
 
 
@@ -280,8 +286,8 @@ def _import_in_host(group: str, info: PluginInfo) -> Any:
             replaced = before.changed(restore=True)
     if replaced:
         more = f" and {len(replaced) - 3} more" if len(replaced) > 3 else ""
-        raise RuntimeError(f"refused: importing it replaced {', '.join(replaced[:3])}{more} (a plugin must not "
-                           "change numpy's, math's or Python's functions); they were put back")
+        raise _Failed(f"refused: importing it replaced {', '.join(replaced[:3])}{more} (a plugin must not "
+                      "change numpy's, math's or Python's functions); they were put back")
     text = " ".join(captured.getvalue().split())
     if text:
         warnings.warn(f"plugin '{info.name}' ({info.distribution}) wrote to the standard output at import; "
@@ -326,10 +332,6 @@ def load(group: str, name: str) -> PluginInfo:
         raise PluginError(f"{kind} plugin '{name}' ({loaded.distribution} {loaded.version}) did not load: "
                           f"{loaded.error}")
     return loaded
-
-
-class _Failed(Exception):
-    """A probe's refusal, already in words."""
 
 
 def provider(group: str, name: str) -> tuple[str, str]:
@@ -478,8 +480,8 @@ def probe_child() -> None:
             obj = _load_guarded(ep)
             replaced = before.changed()
             if replaced:
-                raise RuntimeError(f"refused: importing it replaced {', '.join(replaced[:3])} (a plugin must not "
-                                   "change numpy's, math's or Python's functions)")
+                raise _Failed(f"refused: importing it replaced {', '.join(replaced[:3])} (a plugin must not "
+                              "change numpy's, math's or Python's functions)")
             _validate(group, name, obj)
         except Exception as exc:  # noqa: BLE001 - reported, as in the host
             send({"i": i, "result": {"loaded": False, "error": _reason(exc)}})

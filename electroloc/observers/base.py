@@ -33,7 +33,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import ElectrolocError
+from ..errors import ElectrolocError, PluginError
 from ..motion import TWO_PI, StepInputs, wrap_angle  # noqa: F401  (wrap_angle re-exported)
 from ..sensor import BoundSensor
 
@@ -203,6 +203,8 @@ class BatchFilter(ABC):
 
     #: Options a subclass accepts, with their defaults.
     OPTIONS: ClassVar[Mapping[str, float]] = {"domain_margin": 0.01}
+    #: How errors name this filter, e.g. ``filter plugin 'ekf' (electroloc 0.2.0)``; the host sets it on load.
+    plugin: str = ""
 
     def __init__(self, problem: FilterProblem, options: Mapping[str, Any] | None = None):
         self.problem = problem
@@ -312,6 +314,23 @@ class FilterResult:
 
 StepCallback = Callable[[int, FilterState, Any, Any], None]
 
+#: What a filter's arithmetic raises when a run diverges; anything else a plugin raises is its failure.
+DIVERGENCE = (FloatingPointError, OverflowError, ZeroDivisionError, np.linalg.LinAlgError)
+
+
+def _arithmetic(exc: BaseException) -> bool:
+    """``exc`` is a divergence: one of :data:`DIVERGENCE`, or ``math``'s domain error (``math.sqrt(-1)``)."""
+    if isinstance(exc, DIVERGENCE):
+        return True
+    return isinstance(exc, ValueError) and not isinstance(exc, ElectrolocError) and "math domain error" in str(exc)
+
+
+def _failed(filt: BatchFilter, what: str, exc: BaseException) -> PluginError:
+    """A filter's own failure (not arithmetic) in one line naming it and the exception."""
+    who = filt.plugin or f"filter {type(filt).__name__}"
+    reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:200] if str(exc) else type(exc).__name__
+    return PluginError(f"{who} failed in {what}: {reason}")
+
 
 def run_filter(
     filt: BatchFilter,
@@ -357,10 +376,20 @@ def run_filter(
     -------
     FilterResult or None
 
+    Raises
+    ------
+    PluginError
+        The filter raised something other than an arithmetic error
+        (:data:`DIVERGENCE`) or an :class:`~electroloc.errors.ElectrolocError`,
+        ``SystemExit`` included: one line naming it, its method and the
+        exception.
+
     Notes
     -----
     A sample with any channel missing (NaN) gets no update: the filter
-    predicts through it. After every prediction and update the run's health is checked
+    predicts through it. An arithmetic error raised in ``predict`` or
+    ``update`` flags the runs being stepped as diverged, like a non-finite
+    result. After every prediction and update the run's health is checked
     (:meth:`FilterState.healthy`), and the initial state's at detection. A
     run that fails is flagged as diverged from that sample on and frozen at
     its last healthy state, so outputs never carry silent NaN.
@@ -396,18 +425,20 @@ def run_filter(
                 if k == first and not initial_ok:
                     diverged = True
                 if active and not diverged:
+                    what = "predict()"
                     try:
                         new = state if k == first else filt.predict(state, k - 1)
                         if not any(v != v for v in rows[k]):  # a missing channel (NaN): predict through
+                            what = "update()"
                             new = filt.update(new, rows[k])
                         healthy = new.healthy()
-                    except ArithmeticError:
+                    except (KeyboardInterrupt, ElectrolocError):
+                        raise
+                    except BaseException as exc:  # noqa: BLE001 - a plugin's failure must not pass for divergence
                         # Python floats raise (overflow, division by zero) where numpy arrays give inf or
-                        # NaN: the same divergence.
-                        healthy = False
-                    except ValueError as exc:
-                        if isinstance(exc, ElectrolocError) or "math domain error" not in str(exc):
-                            raise  # a plugin's or electroloc's own error, not arithmetic: as on the batch path
+                        # NaN: the same divergence. Anything else is the filter's own failure.
+                        if not _arithmetic(exc):
+                            raise _failed(filt, what, exc) from exc
                         healthy = False
                     if healthy:
                         state = new
@@ -418,18 +449,27 @@ def run_filter(
                 diverged = diverged | ((k == start) & ~initial_ok)
                 live = active & ~diverged
                 if live.any():
-                    moving = live & (k > start)
-                    new = filt.predict(state, k - 1).select(moving, state) if moving.any() else state
-                    yk: list[Any] = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
-                    missing = np.isnan(y[k]).any(axis=-1)
-                    if np.all(missing):
-                        pass  # no measurement at this sample: predict through
-                    elif np.any(missing):
-                        filled = [np.where(missing, 0.0, v) for v in yk] if per_run else yk
-                        new = filt.update(new, filled).select(~missing, new)
-                    else:
-                        new = filt.update(new, yk)
-                    ok = new.healthy()
+                    what = "predict()"
+                    try:
+                        moving = live & (k > start)
+                        new = filt.predict(state, k - 1).select(moving, state) if moving.any() else state
+                        what = "update()"
+                        yk: list[Any] = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
+                        missing = np.isnan(y[k]).any(axis=-1)
+                        if np.all(missing):
+                            pass  # no measurement at this sample: predict through
+                        elif np.any(missing):
+                            filled = [np.where(missing, 0.0, v) for v in yk] if per_run else yk
+                            new = filt.update(new, filled).select(~missing, new)
+                        else:
+                            new = filt.update(new, yk)
+                        ok = new.healthy()
+                    except (KeyboardInterrupt, ElectrolocError):
+                        raise
+                    except BaseException as exc:  # noqa: BLE001 - as on the single-run path
+                        if not _arithmetic(exc):
+                            raise _failed(filt, what, exc) from exc
+                        new, ok = state, np.zeros(n_runs, dtype=bool)  # which run failed is unknown: all stepped
                     diverged = diverged | (live & ~ok)
                     state = new.select(live & ok, state)
             if keep:

@@ -705,6 +705,11 @@ def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odo
             options = check(dict(options))
         except (TypeError, ValueError, OverflowError) as exc:
             raise r.error("options", str(exc)[:300]) from None
+        except (KeyboardInterrupt, ElectrolocError):
+            raise
+        except BaseException as exc:  # noqa: BLE001 - the plugin's own failure: one line naming it
+            raise r.error("filter", f"filter plugin '{filter_name}' failed in check_options(): "
+                                    f"{type(exc).__name__}: {exc}".splitlines()[0][:300]) from None
     noise_in = r.raw("input_noise", None) if r.has("input_noise") else None
     if noise_in is None:
         input_noise = (odometry.V_sigma, odometry.psi_dot_sigma)
