@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from electroloc import metrics
+from electroloc import PluginError, metrics
 from electroloc.motion import StepInputs, rk4_increment
 from electroloc.observers.base import FilterProblem, FilterState, run_filter, wrap_angle
 from electroloc.observers.ekf import EKF
@@ -429,5 +429,10 @@ def test_a_plugin_error_in_a_single_run_is_raised_not_taken_for_divergence(diago
             raise ValueError("the plugin's own mistake")
 
     y = sim.measurements[spec.sensor].noisy[:5]
-    with pytest.raises(ValueError, match="own mistake"):
-        run_filter(Faulty(_problem(sc, spec)), y, np.array([[2.5, 0.1]]), spec.matrix("P0"), np.array([0]))
+    for batch in (False, True):
+        # One line naming the filter (a PluginError), the original exception chained for --debug.
+        with pytest.raises(PluginError, match=r"^filter Faulty failed in update\(\): ValueError: the plugin's own "
+                                              r"mistake$") as info:
+            run_filter(Faulty(_problem(sc, spec)), y, np.array([[2.5, 0.1]]), spec.matrix("P0"), np.array([0]),
+                       batch=batch)
+        assert isinstance(info.value.__cause__, ValueError)
