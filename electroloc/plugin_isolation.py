@@ -242,9 +242,12 @@ def _probe_round(tasks, pending: list[int], results: list, limit: float) -> None
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         env.setdefault(var, "1")
     request = json.dumps({"tasks": [dict(tasks[i]) for i in pending]}) + "\n"
-    proc = subprocess.Popen([sys.executable, "-I", "-c", _CHILD, json.dumps(child_path())],
-                            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env,
-                            start_new_session=True)
+    try:
+        proc = subprocess.Popen([sys.executable, "-I", "-c", _CHILD, json.dumps(child_path())],
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, env=env,
+                                start_new_session=True)
+    except OSError:
+        return  # no answer: probe() reports that the probe process could not start
     current: int | None = None  # index into pending of the plugin being probed
     stage = "at start-up"
     deadline = time.monotonic() + STARTUP_TIMEOUT

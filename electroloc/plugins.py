@@ -314,17 +314,18 @@ def load(group: str, name: str) -> PluginInfo:
     kind = _KINDS.get(group, "plugin")
     loaded = _LOADED.get((group, name))
     if loaded is None:
+        from .plugin_isolation import timeout
+
         info = _info(group, kind, name)
+        probe = _unprobed(info)
+        if probe:
+            timeout()  # a bad ELECTROLOC_PLUGIN_TIMEOUT is the user's error, not the plugin's
         try:
-            if _unprobed(info):
+            if probe:
                 (answer,) = _probed(group, [info])
                 if not answer["loaded"]:
                     raise _Failed(answer["error"])
             loaded = replace(info, obj=_import_in_host(group, info))
-        except _Failed as exc:
-            loaded = replace(info, error=str(exc))
-        except ElectrolocError:
-            raise
         except Exception as exc:  # a broken plugin must never crash the host
             loaded = replace(info, error=_reason(exc))
         _LOADED[(group, name)] = loaded
