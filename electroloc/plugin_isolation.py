@@ -13,7 +13,8 @@ A probe's answer is cached (:func:`cached`, :func:`store`) in
 ``<cache>/plugins.json`` keyed by the entry point, its distribution and
 version, the module file's size and modification time, Python and
 electroloc: data only, never code, and validated field by field on every
-read, like any file electroloc did not just write.
+read, like any file electroloc did not just write; a file others could
+have written (not the user's own, or group- or world-writable) is ignored.
 
 In the host, :func:`quiet` swallows what an import writes to the standard
 output or error (file descriptors 1 and 2 included) and
@@ -369,6 +370,8 @@ def _read_entries() -> dict[str, dict[str, Any]]:
         st = os.fstat(fd)
         if not stat.S_ISREG(st.st_mode) or st.st_size > MAX_CACHE_BYTES:
             return {}
+        if st.st_mode & 0o022 or (hasattr(os, "getuid") and st.st_uid != os.getuid()):
+            return {}  # others could have written it: its answers could send a hanging plugin past the probe
         data = os.read(fd, MAX_CACHE_BYTES + 1)
     except OSError:
         return {}
@@ -405,7 +408,7 @@ def store(answers: Mapping[str, dict[str, Any]]) -> None:
         path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)
         fd, tmp = tempfile.mkstemp(prefix=".plugins-", suffix=".json", dir=path.parent)
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump({"format": CACHE_FORMAT, "entries": kept}, f)
+            json.dump({"format": CACHE_FORMAT, "entries": kept}, f)  # mkstemp: mode 0600
         os.replace(tmp, path)
     except OSError:
         with contextlib.suppress(OSError, UnboundLocalError):

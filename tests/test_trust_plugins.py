@@ -323,6 +323,13 @@ def test_a_probe_answer_is_cached_and_reused_and_the_cache_is_checked_on_read(in
     cache = installed.parent / "cache" / CACHE_FILE
     doc = json.loads(cache.read_text())
     (key,) = doc["entries"]
+    # A cache file others may write is not read.
+    cache.chmod(0o666)
+    plugins.refresh()
+    plugins.describe_plugins(SENSOR_GROUP)
+    assert calls == [1, 1]
+    assert cache.stat().st_mode & 0o777 == 0o600  # rewritten as the user's own
+    calls.pop()
     # An edited answer with the wrong types is not used: the plugin is probed again.
     doc["entries"][key]["channels"] = "I; rm -rf"
     cache.write_text(json.dumps(doc))
