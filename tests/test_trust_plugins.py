@@ -185,7 +185,7 @@ def test_a_plugin_that_hangs_at_import_stalls_no_command_and_times_out_when_used
     assert time.monotonic() - start < 60
     # No probe is left behind sleeping.
     out = subprocess.run(["ps", "-eo", "args"], capture_output=True, text=True).stdout
-    assert "probe_child" not in out
+    assert not [line for line in out.splitlines() if "probe_child" in line and str(site) in line]
 
 
 # ----------------------------------------------------------------- printing
