@@ -153,7 +153,7 @@ def listing(stdout: str) -> dict[str, str]:
 # ------------------------------------------------------- ending the process
 def test_a_plugin_that_exits_at_import_ends_no_command_and_is_named_when_used(tmp_path):
     site = hostile_site(tmp_path, "exits")
-    res = cli(tmp_path, site, "observe", SCENARIOS / "perpendicular.yaml", "--no-figures", "--out", tmp_path / "o")
+    res = cli(tmp_path, site, "observe", scenario(tmp_path), "--no-figures", "--out", tmp_path / "o")
     assert res.returncode == 0, res.stderr[-2000:]
     assert (tmp_path / "o" / "table2.csv").is_file()
     res = cli(tmp_path, site, "sensors")
@@ -310,8 +310,10 @@ def test_a_probe_answer_is_cached_and_reused_and_the_cache_is_checked_on_read(in
 
     hostile_site(installed.parent, "prints")
     calls = []
-    real = plugin_isolation.probe
-    monkeypatch.setattr(plugin_isolation, "probe", lambda tasks: calls.append(len(tasks)) or real(tasks))
+    answer = {"loaded": True, "error": None, "kind": "symbolic", "channels": ["I"], "parameters": None,
+              "description": "a test model"}
+    # The cache is under test, not the probe (the tests above run real ones): a probe that only counts.
+    monkeypatch.setattr(plugin_isolation, "probe", lambda tasks: calls.append(len(tasks)) or [answer] * len(tasks))
     plugins.refresh()
     ((info, about),) = [(i, a) for i, a in plugins.describe_plugins(SENSOR_GROUP) if i.name == "prints"]
     assert about["channels"] == ["I"] and about["error"] is None
