@@ -171,7 +171,10 @@ def test_a_working_plugin_is_discovered_and_computes(plugin_state, tmp_path):
         tmp_path, "electroloc-test-ok", "2.0", {"head-only": "t_ok:HeadOnly"},
         {"t_ok.py": WORKING.format(name="head-only", scale=3)}
     )
-    assert isinstance(eps[0], metadata.EntryPoint)
+    # A real entry point, read back from the dist-info (not an isinstance check: once a library that
+    # installs the importlib_metadata backport's finder is imported, its EntryPoint class is another).
+    assert (eps[0].name, eps[0].value, eps[0].group, eps[0].dist.name) == ("head-only", "t_ok:HeadOnly",
+                                                                          SENSOR_GROUP, "electroloc-test-ok")
     use_entry_points(plugin_state, eps)
     assert electroloc.sensor_names() == ["head-only"]
     (info,) = plugins.list_plugins(SENSOR_GROUP)
