@@ -28,6 +28,8 @@ column):
 
 from __future__ import annotations
 
+import hashlib
+import io
 import math
 import re
 from collections.abc import Mapping, Sequence
@@ -38,12 +40,23 @@ from typing import Any
 import numpy as np
 
 from .errors import ScenarioError
+from .files import MAGIC_BYTES, csv_columns, open_regular, read_bounded, refuse_compressed
 
-__all__ = ["LOG_VERSION", "Log", "check_scale", "describe", "log_header", "read_log", "write_log"]
+__all__ = ["LOG_VERSION", "Log", "LogSize", "check_scale", "csv_head", "describe", "log_header", "log_size",
+           "read_log", "write_log"]
 
 LOG_VERSION = 1
 #: The largest log file read.
 MAX_LOG_BYTES = 2 * 2**30
+#: The most columns a log may have (t, V, psi_dot, the channels, d, alpha), and the longest header or comment
+#: line (a header naming one column a million times must be refused before pandas sees it).
+MAX_LOG_COLUMNS = 256
+MAX_HEADER_CHARS = 64 * 2**10
+#: Parquet: the largest footer (the file's metadata) and the largest page once decompressed; a cell is a
+#: number (INT32, INT64, FLOAT or DOUBLE), so at most 8 bytes.
+MAX_PARQUET_FOOTER_BYTES = 16 * 2**20
+MAX_PARQUET_PAGE_BYTES = 64 * 2**20
+_PARQUET_NUMBERS = ("INT32", "INT64", "FLOAT", "DOUBLE")
 #: A step this many times the median step is a gap.
 GAP_FACTOR = 5.0
 _HEADER = re.compile(r"^#\s*electroloc log\b(.*)$")
@@ -72,6 +85,8 @@ class Log:
         The file it was read from.
     meta : mapping
         What made it (for simulated logs: the truth model and its provider).
+    sha256 : str or None
+        The hex SHA-256 of the bytes read (a log read from a file).
     """
 
     sensor: str
@@ -85,6 +100,7 @@ class Log:
     free_values: np.ndarray | None = None
     path: str | None = None
     meta: Mapping[str, Any] = field(default_factory=dict)
+    sha256: str | None = None
 
     @property
     def n_samples(self) -> int:
@@ -180,56 +196,47 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
     """
     file = str(path)
     p = Path(path)
-    try:
-        size = p.stat().st_size
-    except FileNotFoundError:
-        raise ScenarioError(file, None, "log file not found") from None
-    except (OSError, ValueError) as exc:
-        raise ScenarioError(file, None, f"cannot read the log: {getattr(exc, 'strerror', None) or exc}") from None
-    if not p.is_file():
-        raise ScenarioError(file, None, "is not a file")
-    if size > MAX_LOG_BYTES:
-        raise ScenarioError(file, None, f"the log is {size / 2**30:.1f} GiB; at most {MAX_LOG_BYTES // 2**30} GiB")
     header: dict[str, Any] = {}
     skip = 0
+    data = b""
     if p.suffix.lower() == ".parquet":
-        table, header = _read_parquet(p, file)
+        with open_regular(p, "log") as fh:
+            table, header = _read_parquet(fh, file)
+            digest = _sha256(fh)
     else:
-        try:
-            with open(p, encoding="utf-8") as fh:
-                first = fh.readline()
-        except (OSError, UnicodeDecodeError):
-            raise ScenarioError(file, None, "is not a UTF-8 text (CSV) file") from None
-        if first.startswith("#"):
-            header = _parse_header(first)
-            skip = 1
+        data = read_bounded(p, MAX_LOG_BYTES, "log", "split the log")
+        digest = hashlib.sha256(data).hexdigest()
+        refuse_compressed(file, data[:MAGIC_BYTES], "log")
+        comment, start, skip = csv_head(data, file)
+        if comment is not None:
+            header = _parse_header(comment)
         import pandas as pd
 
+        buffer = io.BytesIO(data)
+        buffer.seek(start)  # pandas reads from here: the header line it parses is the one checked
         try:
-            table = pd.read_csv(p, dtype=str, keep_default_na=False, skiprows=skip, skipinitialspace=True)
+            table = pd.read_csv(buffer, dtype=str, keep_default_na=False, skipinitialspace=True, compression=None,
+                                encoding="utf-8")
+        except MemoryError:
+            raise
         except pd.errors.ParserError as exc:
-            # "Expected 4 fields in line 3, saw 5": pandas counts the file's lines.
+            # "Expected 4 fields in line 3, saw 5": pandas counts the lines it read.
             m = re.search(r"Expected (\d+) fields in line (\d+), saw (\d+)", str(exc))
             if m:
-                raise ScenarioError(file, f"line {m.group(2)}",
+                raise ScenarioError(file, f"line {int(m.group(2)) + skip}",
                                     f"has {m.group(3)} fields; the header has {m.group(1)}") from None
             raise ScenarioError(file, None, "cannot read it as a CSV table with a header line") from None
+        except UnicodeDecodeError:
+            raise ScenarioError(file, None, "is not a UTF-8 text (CSV) file") from None
         except Exception:  # noqa: BLE001 - never echo the content
             raise ScenarioError(file, None, "cannot read it as a CSV table with a header line") from None
+        del buffer
     version = str(header.get("v", header.get("version_tag", "")))
     if header and header.get("_version") not in (None, f"v{LOG_VERSION}"):
         raise ScenarioError(file, "header", f"log format {header['_version'][:10]} is not the one this electroloc "
                                             f"reads (v{LOG_VERSION})")
     del version
     columns = [str(c).strip() for c in table.columns]
-    if skip or p.suffix.lower() != ".parquet":
-        with open(p, encoding="utf-8") as fh:
-            for _ in range(skip):
-                fh.readline()
-            raw_header = [c.strip() for c in fh.readline().rstrip("\n").split(",")]
-        if len(set(raw_header)) != len(raw_header):
-            twice = next(c for c in raw_header if raw_header.count(c) > 1)
-            raise ScenarioError(file, f"column {twice[:30]}", "is named twice in the header")
     allowed = ["t", "V", "psi_dot", *channels, "d", "alpha"]
     for i, c in enumerate(columns):
         if c not in allowed:
@@ -243,21 +250,21 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
     if ("d" in columns) != ("alpha" in columns):
         raise ScenarioError(file, "column d" if "d" not in columns else "column alpha",
                             "missing: the truth columns d and alpha go together")
-    first_line = skip + 2  # file line of the first data row, when no blank line precedes it
-
     def line_of(i: int) -> str:
         """Where data row ``i`` is (called once, for the error): its file line (pandas skips blank lines, a
         message must not), or in a Parquet table its row, from 1."""
         if p.suffix.lower() == ".parquet":
             return f"row {i + 1}"
-        rows = -2  # the header line becomes row -1
-        with open(p, encoding="utf-8") as fh:
-            for number, text in enumerate(fh, start=1):
-                if number > skip and text.strip():
-                    rows += 1
-                    if rows == i:
-                        return f"line {number}"
-        return f"line {first_line + i}"
+        rows, number, at = -1, skip + 1, start  # the header line is file line skip + 1
+        while at < len(data):
+            end = data.find(b"\n", at)
+            end = len(data) if end < 0 else end
+            if data[at:end].strip():
+                rows += 1
+                if rows == i + 1:
+                    return f"line {number}"
+            at, number = end + 1, number + 1
+        return f"line {skip + 2 + i}"
 
     n = len(table)
     if n < 2:
@@ -306,7 +313,7 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
         except (KeyError, ValueError):
             raise ScenarioError(file, "header", "the free values in the header line are malformed") from None
     log = Log(sensor, tuple(channels), t, V, w, y, d, alpha, free, file,
-              {k: v for k, v in header.items() if k in ("truth_model", "distribution", "version")})
+              {k: v for k, v in header.items() if k in ("truth_model", "distribution", "version")}, digest)
     if free_value is not None and detection is not None:
         check_scale(log, detection, free_value)
     return log
@@ -338,17 +345,328 @@ def parse_floats(cells: np.ndarray) -> np.ndarray:
     return np.array([one(c) for c in cells], dtype=np.float64)
 
 
-def _read_parquet(p: Path, file: str):
+def csv_head(data: bytes, file: str, what: str = "log",
+             max_columns: int = MAX_LOG_COLUMNS) -> tuple[str | None, int, int]:
+    """Find and check the header line of the CSV text ``data``, in linear time, before pandas sees it.
+
+    Returns
+    -------
+    comment : str or None
+        The ``#`` comment first line, if there is one.
+    start : int
+        The offset of the header line (after the comment line and blank lines).
+    skip : int
+        The file lines before it.
+
+    Raises
+    ------
+    ScenarioError
+        No header line within :data:`MAX_HEADER_CHARS`, a header line too long, with more than
+        ``max_columns`` columns, with a quote (a quoted name may span lines: pandas would read another
+        header than the one checked) or naming a column twice.
+    """
+    comment = None
+    at = skip = 0
+    while True:
+        end = data.find(b"\n", at, at + MAX_HEADER_CHARS + 1)
+        if end < 0:
+            if len(data) - at > MAX_HEADER_CHARS:
+                raise ScenarioError(file, f"line {skip + 1}", f"is longer than {MAX_HEADER_CHARS} characters; "
+                                                             f"a {what}'s header has at most {max_columns} columns")
+            end = len(data)
+        line = data[at:end]
+        if skip == 0 and line.startswith(b"#"):
+            try:
+                comment = line.decode("utf-8")
+            except UnicodeDecodeError:
+                raise ScenarioError(file, None, "is not a UTF-8 text (CSV) file") from None
+        elif line.strip():
+            break
+        elif end >= len(data):
+            raise ScenarioError(file, None, "cannot read it as a CSV table with a header line: it has none")
+        at, skip = end + 1, skip + 1
+        if at > MAX_HEADER_CHARS:
+            raise ScenarioError(file, None, f"has no header line in its first {MAX_HEADER_CHARS} characters")
+    if b'"' in line:
+        raise ScenarioError(file, f"line {skip + 1}", "the header line holds a quote; column names are plain "
+                                                      "names separated by commas")
+    csv_columns(line, file, max_columns, MAX_HEADER_CHARS, what)
+    return comment, at, skip
+
+
+def _sha256(fh, block: int = 1 << 24) -> str:
+    """The hex SHA-256 of the open file ``fh`` (already checked to be at most :data:`MAX_LOG_BYTES`)."""
+    fh.seek(0)
+    digest = hashlib.sha256()
+    left = MAX_LOG_BYTES + 1
+    while left > 0 and (chunk := fh.read(min(block, left))):
+        digest.update(chunk)
+        left -= len(chunk)
+    return digest.hexdigest()
+
+
+def _check_log_size(fh, file: str) -> int:
+    import os
+
+    size = os.fstat(fh.fileno()).st_size
+    if size > MAX_LOG_BYTES:
+        raise ScenarioError(file, None, f"the log is {size / 2**30:.1f} GiB, larger than the "
+                                        f"{MAX_LOG_BYTES // 2**30} GiB electroloc reads; split the log")
+    return size
+
+
+# ------------------------------------------------------------------ Parquet, checked from its pages
+def _varint(buf: bytes, at: int) -> tuple[int, int]:
+    value = shift = 0
+    while True:
+        if at >= len(buf) or shift > 63:
+            raise ValueError("truncated varint")
+        byte = buf[at]
+        at += 1
+        value |= (byte & 0x7F) << shift
+        if not byte & 0x80:
+            return value, at
+        shift += 7
+
+
+def _zigzag(n: int) -> int:
+    return (n >> 1) ^ -(n & 1)
+
+
+def _skip_value(buf: bytes, at: int, kind: int, depth: int = 0) -> int:
+    """The offset after one Thrift compact-protocol value of ``kind`` starting at ``at``."""
+    if depth > 16:
+        raise ValueError("nested too deeply")
+    if kind in (1, 2):  # a boolean in a field header
+        return at
+    if kind == 3:
+        return at + 1
+    if kind in (4, 5, 6):
+        return _varint(buf, at)[1]
+    if kind == 7:
+        return at + 8
+    if kind == 8:
+        n, at = _varint(buf, at)
+        return at + n
+    if kind in (9, 10):
+        if at >= len(buf):
+            raise ValueError("truncated list")
+        head = buf[at]
+        at += 1
+        n, elem = head >> 4, head & 0x0F
+        if n == 15:
+            n, at = _varint(buf, at)
+        for _ in range(n):
+            at = at + 1 if elem in (1, 2) else _skip_value(buf, at, elem, depth + 1)
+            if at > len(buf):
+                raise ValueError("truncated list")
+        return at
+    if kind == 11:
+        n, at = _varint(buf, at)
+        if n:
+            if at >= len(buf):
+                raise ValueError("truncated map")
+            types = buf[at]
+            at += 1
+            for _ in range(n):
+                at = _skip_value(buf, at, types >> 4, depth + 1)
+                at = _skip_value(buf, at, types & 0x0F, depth + 1)
+                if at > len(buf):
+                    raise ValueError("truncated map")
+        return at
+    if kind == 12:
+        return _struct(buf, at, depth + 1)[1]
+    raise ValueError(f"unknown Thrift type {kind}")
+
+
+def _struct(buf: bytes, at: int, depth: int = 0, wanted: frozenset[int] = frozenset()) -> tuple[dict, int]:
+    """The integer fields ``wanted`` of the Thrift compact struct at ``at`` (nested structs as dicts), and its end."""
+    fields: dict[int, Any] = {}
+    last = 0
+    while True:
+        if at >= len(buf):
+            raise ValueError("truncated struct")
+        head = buf[at]
+        at += 1
+        if head == 0:
+            return fields, at
+        delta, kind = head >> 4, head & 0x0F
+        if delta:
+            last += delta
+        else:
+            raw, at = _varint(buf, at)
+            last = _zigzag(raw)
+        if last in wanted and kind in (4, 5, 6):
+            raw, at = _varint(buf, at)
+            fields[last] = _zigzag(raw)
+        elif last in wanted and kind == 12:
+            fields[last], at = _struct(buf, at, depth + 1, frozenset({1}))
+        else:
+            at = _skip_value(buf, at, kind, depth)
+
+
+#: PageHeader: 1 type, 2 uncompressed_page_size, 3 compressed_page_size; 5 data_page_header,
+#: 7 dictionary_page_header, 8 data_page_header_v2 (each: 1 num_values).
+_PAGE_FIELDS = frozenset({1, 2, 3, 5, 7, 8})
+_PAGE_HEADER_READ = 64 * 2**10
+
+
+def _chunk_values(fh, start: int, length: int, size: int) -> int:
+    """The values the pages of one column chunk hold, walking its page headers; ValueError if a page is
+    malformed, larger than :data:`MAX_PARQUET_PAGE_BYTES` decompressed, or outside the chunk or file."""
+    end = start + length
+    if start < 4 or length <= 0 or end > size:
+        raise ValueError("the column chunk lies outside the file")
+    values, at = 0, start
+    while at < end:
+        fh.seek(at)
+        buf = fh.read(min(_PAGE_HEADER_READ, end - at))
+        header, used = _struct(buf, 0, 0, _PAGE_FIELDS)
+        kind, raw_size, stored = header.get(1), header.get(2, -1), header.get(3, -1)
+        if raw_size < 0 or stored < 0 or kind is None:
+            raise ValueError("a page header is incomplete")
+        if raw_size > MAX_PARQUET_PAGE_BYTES:
+            raise OverflowError(raw_size)
+        if kind in (0, 3):  # DATA_PAGE, DATA_PAGE_V2
+            inner = header.get(5 if kind == 0 else 8)
+            if not isinstance(inner, dict) or inner.get(1, -1) < 0:
+                raise ValueError("a data page header is incomplete")
+            values += inner[1]
+        at += used + stored
+    if at != end:
+        raise ValueError("the last page runs past the column chunk")
+    return values
+
+
+@dataclass(frozen=True)
+class LogSize:
+    """What a log file holds, from a reading of its structure (no table built).
+
+    Attributes
+    ----------
+    bytes : int
+        On disk.
+    cells : int
+        Rows times columns: for CSV its lines times the header's columns;
+        for Parquet the values its data pages hold (checked against the
+        footer's row count).
+    parquet : bool
+    """
+
+    bytes: int
+    cells: int
+    parquet: bool
+
+
+def _parquet_file(fh, file: str, size: int):
+    """A checked ``pyarrow.parquet.ParquetFile`` of ``fh`` and its cells.
+
+    Checked before any table is built: a footer of at most
+    :data:`MAX_PARQUET_FOOTER_BYTES`; flat columns, at most
+    :data:`MAX_LOG_COLUMNS`, of numbers only (so a cell is at most 8 bytes);
+    and in every row group, every column chunk's pages (their headers read
+    here, not the footer's totals) hold exactly the rows the footer gives,
+    none larger than :data:`MAX_PARQUET_PAGE_BYTES` once decompressed.
+    """
     try:
         import pyarrow.parquet as pq
     except ImportError:
         raise ScenarioError(file, None, "reading Parquet needs pyarrow: pip install \"electroloc[parquet]\"") from None
+    not_parquet = ScenarioError(file, None, "cannot read it as a Parquet table")
+    if size < 12:
+        raise not_parquet
+    fh.seek(size - 8)
+    tail = fh.read(8)
+    fh.seek(0)
+    if tail[4:] != b"PAR1" or fh.read(4) != b"PAR1":
+        raise not_parquet
+    footer = int.from_bytes(tail[:4], "little")
+    if footer > MAX_PARQUET_FOOTER_BYTES or footer > size - 12:
+        raise ScenarioError(file, None, f"its Parquet footer claims {footer / 2**20:.0f} MiB, more than the "
+                                        f"{MAX_PARQUET_FOOTER_BYTES // 2**20} MiB a log's may have (or the file holds)")
+    fh.seek(0)
     try:
-        table = pq.read_table(p)
+        pf = pq.ParquetFile(fh, thrift_string_size_limit=MAX_PARQUET_FOOTER_BYTES,
+                            thrift_container_size_limit=MAX_PARQUET_FOOTER_BYTES // 8)
+        meta, schema = pf.metadata, pf.schema
+    except MemoryError:
+        raise
+    except Exception:  # noqa: BLE001
+        raise not_parquet from None
+    columns = meta.num_columns
+    if columns > MAX_LOG_COLUMNS:
+        raise ScenarioError(file, None, f"has {columns} columns; a log has at most {MAX_LOG_COLUMNS}")
+    if len(pf.schema_arrow) != columns:
+        raise ScenarioError(file, None, "has nested columns; a log's columns are numbers")
+    for i in range(columns):
+        col = schema.column(i)
+        if col.physical_type not in _PARQUET_NUMBERS or col.max_repetition_level != 0:
+            name = col.name if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,30}", col.name) else f"number {i + 1}"
+            raise ScenarioError(file, f"column {name}", f"holds {str(col.physical_type)[:20]} cells; a log's "
+                                                        "cells are numbers (INT32, INT64, FLOAT or DOUBLE)")
+    rows = 0
+    for g in range(meta.num_row_groups):
+        group = meta.row_group(g)
+        claimed = group.num_rows
+        for i in range(columns):
+            chunk = group.column(i)
+            first = chunk.data_page_offset
+            if chunk.has_dictionary_page and chunk.dictionary_page_offset:
+                first = min(first, chunk.dictionary_page_offset)
+            try:
+                values = _chunk_values(fh, first, chunk.total_compressed_size, size)
+            except OverflowError as exc:
+                raise ScenarioError(file, f"row group {g + 1}", f"holds a page of {int(exc.args[0]) / 2**20:.0f} "
+                                    f"MiB decompressed; a log's pages are at most "
+                                    f"{MAX_PARQUET_PAGE_BYTES // 2**20} MiB") from None
+            except (ValueError, IndexError):
+                raise ScenarioError(file, f"row group {g + 1}", "its pages are malformed: cannot read it as a "
+                                                                "Parquet table") from None
+            if values != claimed or chunk.num_values != claimed:
+                raise ScenarioError(file, f"row group {g + 1}", f"its pages hold {values} values in a column, its "
+                                    f"footer says {claimed} rows: the file is damaged or forged")
+        rows += claimed
+    return pf, rows * columns
+
+
+def log_size(path: str | Path) -> LogSize:
+    """The size of the log ``path`` for the memory check, read through the same checks as :func:`read_log`.
+
+    Raises
+    ------
+    ScenarioError
+        Not a regular file, too large, compressed, a CSV header :func:`read_log` would refuse, or a Parquet
+        file whose pages do not match its footer.
+    """
+    file = str(path)
+    p = Path(path)
+    with open_regular(p, "log") as fh:
+        size = _check_log_size(fh, file)
+        if p.suffix.lower() == ".parquet":
+            return LogSize(size, _parquet_file(fh, file, size)[1], True)
+        head = fh.read(MAX_HEADER_CHARS * 4)
+        refuse_compressed(file, head[:MAGIC_BYTES], "log")
+        _, start, _ = csv_head(head, file)  # all it reads is in head (it refuses a longer search)
+        line_end = head.find(b"\n", start)
+        columns = head.count(b",", start, line_end if line_end >= 0 else len(head)) + 1
+        lines, block, read = head.count(b"\n"), 1 << 24, len(head)
+        while read < size and (chunk := fh.read(min(block, MAX_LOG_BYTES + 1 - read))):
+            lines += chunk.count(b"\n")
+            read += len(chunk)
+    return LogSize(size, lines * columns, False)
+
+
+def _read_parquet(fh, file: str):
+    """The checked Parquet log ``fh`` (:func:`_parquet_file`) as a frame of text cells, and its header."""
+    pf, _ = _parquet_file(fh, file, _check_log_size(fh, file))
+    try:
+        table = pf.read(use_threads=False)
+    except MemoryError:
+        raise
     except Exception:  # noqa: BLE001
         raise ScenarioError(file, None, "cannot read it as a Parquet table") from None
     meta = table.schema.metadata or {}
-    header = _parse_header(meta.get(b"electroloc", b"").decode("utf-8", "replace"))
+    header = _parse_header(meta.get(b"electroloc", b"")[:MAX_HEADER_CHARS].decode("utf-8", "replace"))
     frame = table.to_pandas()
     # A null cell is a missing value, like an empty CSV cell (not the text "None").
     frame = frame.astype(object).where(frame.notna(), "").astype(str)

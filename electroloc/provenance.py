@@ -39,6 +39,8 @@ from .errors import OutputError
 RUN_FILE = "run.json"
 #: The largest run record ``rerun`` reads (it holds copies of the inputs, logs of up to 2 GiB included).
 MAX_RECORD_BYTES = 3 * 2**30
+#: The largest input file recorded (the largest a reader takes: a log, ``electroloc.logs.MAX_LOG_BYTES``).
+MAX_INPUT_BYTES = 2 * 2**30
 #: The record's format tag; bumped when a field changes meaning.
 RUN_FORMAT = "electroloc-run/1"
 #: Distributions whose versions every record states (None when not installed).
@@ -103,6 +105,10 @@ def sha256_bytes(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def _input_error(file: str, key: str | None, reason: str) -> OutputError:
+    return OutputError(f"{file}: cannot read this input to record it: {reason}")
+
+
 def snapshot(item: InputFile | str | Path) -> Snapshot:
     """Read an input file once and hash it.
 
@@ -115,11 +121,13 @@ def snapshot(item: InputFile | str | Path) -> Snapshot:
     """
     item = item if isinstance(item, InputFile) else InputFile(item)
     path = Path(item.path)
+    from .files import read_bounded
+
     try:
         resolved = path.resolve()
-        data = resolved.read_bytes()
     except OSError as exc:
         raise OutputError(f"{path}: cannot read this input to record it: {exc.strerror or exc}") from None
+    data = read_bounded(resolved, MAX_INPUT_BYTES, "input", error=_input_error)
     snap = Snapshot(item, resolved, data, sha256_bytes(data))
     plan = _RERUN.get()
     if plan is not None and str(resolved) not in plan.aliases:
@@ -319,6 +327,11 @@ def write_run_record(folder: str | Path, record: Mapping[str, Any]) -> Path:
     return path
 
 
+def _record_error(file: str, key: str | None, reason: str) -> OutputError:
+    """A refusal of :mod:`electroloc.files` about a file of a run, as an :class:`OutputError`."""
+    return OutputError(f"{file}: {key + ': ' if key else ''}{reason}")
+
+
 def read_run_record(folder: str | Path) -> dict[str, Any]:
     """Read and check ``folder/run.json``.
 
@@ -330,8 +343,13 @@ def read_run_record(folder: str | Path) -> dict[str, Any]:
     """
     folder = Path(folder)
     path = folder / RUN_FILE
-    try:
-        size = path.stat().st_size
+    if not os.path.lexists(path):
+        raise OutputError(f"{folder}: holds no {RUN_FILE}, so there is no record to re-run "
+                          "(it was not written by electroloc, or by a version before 0.2)")
+    from .files import open_regular, read_limited
+
+    with open_regular(path, "run record", _record_error) as fh:
+        size = os.fstat(fh.fileno()).st_size
         if size > MAX_RECORD_BYTES:
             raise OutputError(f"{path}: is {size / 2**30:.1f} GiB, larger than a run record may be "
                               f"({MAX_RECORD_BYTES // 2**30} GiB)")
@@ -340,12 +358,12 @@ def read_run_record(folder: str | Path) -> dict[str, Any]:
         # The text, the parsed record and the decoded copies of the inputs.
         check(Plan("rerun", (Need(f"{path}: {size / 2**20:.0f} MiB", 4 * size, 0, 0.0, "FOLDER", None,
                                   "re-run on a machine with more memory"),)))
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise OutputError(f"{folder}: holds no {RUN_FILE}, so there is no record to re-run "
-                          "(it was not written by electroloc, or by a version before 0.2)") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise OutputError(f"{path}: cannot be read: {getattr(exc, 'strerror', None) or exc}") from None
+        raw = read_limited(fh, MAX_RECORD_BYTES, str(path), "run record", error=_record_error)
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise OutputError(f"{path}: cannot be read: {exc}") from None
+    del raw
     try:
         record = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -438,7 +456,9 @@ def prepare_rerun(folder: str | Path, scratch: str | Path) -> RerunPlan:
     """
     folder = Path(folder)
     record = read_run_record(folder)
-    raw = (folder / RUN_FILE).read_bytes()
+    from .files import read_bounded
+
+    raw = read_bounded(folder / RUN_FILE, MAX_RECORD_BYTES, "run record", error=_record_error)
     scratch = Path(scratch).resolve()
     params = dict(record["params"])
     plan = RerunPlan(record["command"], params,
@@ -470,12 +490,15 @@ def prepare_rerun(folder: str | Path, scratch: str | Path) -> RerunPlan:
 
 
 def _compare_original(original: Path, entry: Mapping[str, Any]) -> list[str]:
-    try:
-        now = sha256_bytes(original.read_bytes())
-    except FileNotFoundError:
+    from .files import read_bounded
+
+    if not os.path.lexists(original):
         return [f"{original} is gone; re-running from the copy stored in run.json"]
-    except OSError as exc:
-        return [f"{original} cannot be read ({exc.strerror or exc}); re-running from the copy stored in run.json"]
+    try:  # the recorded path may name anything (a FIFO, /dev/zero): read only a bounded regular file
+        now = sha256_bytes(read_bounded(original, MAX_INPUT_BYTES, "input",
+                                        error=lambda _file, _key, reason: OutputError(reason)))
+    except OutputError as exc:
+        return [f"{original} cannot be read ({exc}); re-running from the copy stored in run.json"]
     if now != entry["sha256"]:
         return [f"{original} changed since the recorded run (sha256 {entry['sha256'][:12]}... then, "
                 f"{now[:12]}... now); re-running from the copy stored in run.json"]

@@ -566,41 +566,29 @@ def estimate_observability(scenarios: Sequence, order: int | None = None) -> Pla
     return Plan("observability", tuple(needs))
 
 
-def _csv_cells(p: Path, block: int = 1 << 24) -> int:
-    """Rows times the header's columns of a CSV file, read in blocks (0 if it cannot be read)."""
-    try:
-        with p.open("rb") as fh:
-            lines, columns, first = 0, 0, True
-            while chunk := fh.read(block):
-                if first:
-                    header = next((ln for ln in chunk.split(b"\n") if ln.strip() and not ln.startswith(b"#")), b"")
-                    columns, first = header.count(b",") + 1, False
-                lines += chunk.count(b"\n")
-    except OSError:
-        return 0
-    return lines * columns
-
-
 def estimate_log(path: str | Path, key: str = "LOG") -> Plan:
-    """What reading the log ``path`` needs (``estimate``, ``calibrate``), from its size on disk."""
-    p = Path(path)
-    try:
-        size = p.stat().st_size
-    except OSError:
-        return Plan("log", ())
-    need = size * (LOG_PER_PARQUET_BYTE if p.suffix.lower() == ".parquet" else LOG_PER_CSV_BYTE)
-    if p.suffix.lower() != ".parquet":
-        # Short cells (`1,0,0.0033`) cost more per byte than long ones: count the cells too.
-        need = max(need, _csv_cells(p) * LOG_PER_CSV_CELL)
-    else:
-        # Compression can hide many rows in few bytes: the cells the reader makes, from the file's metadata.
-        try:
-            import pyarrow.parquet as pq
+    """What reading the log ``path`` needs (``estimate``, ``calibrate``), from its size on disk and its cells.
 
-            meta = pq.ParquetFile(p).metadata
-            need = max(need, meta.num_rows * meta.num_columns * LOG_PER_PARQUET_CELL)
-        except Exception:  # noqa: BLE001 - no pyarrow, or not a Parquet file: the reader says so
-            pass
+    The cells are counted through the checks the reader makes
+    (:func:`electroloc.logs.log_size`): a CSV's lines times its header's
+    columns, a Parquet file's values from its data pages (a footer that
+    does not match them is refused), so that neither short cells nor a
+    lying footer can make the reader need more than sized here.
+
+    Raises
+    ------
+    ScenarioError
+        What the reader would refuse about the file's kind, size or structure (one line).
+    """
+    from .logs import log_size
+
+    found = log_size(path)
+    size = found.bytes
+    if found.parquet:
+        need = max(size * LOG_PER_PARQUET_BYTE, found.cells * LOG_PER_PARQUET_CELL)
+    else:
+        # Short cells (`1,0,0.0033`) cost more per byte than long ones: count the cells too.
+        need = max(size * LOG_PER_CSV_BYTE, found.cells * LOG_PER_CSV_CELL)
     return Plan("log", (Need(f"{path}: {format_bytes(size)} on disk", need, 0, size * 1e-7, key, None,
                              "split the log, or use a larger dt when recording"),))
 

@@ -303,14 +303,7 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
             # No fitted offset: the far field gives it (gain applied to the model's free value).
             offset = mean - gain * free_model
             offset_se = sigma / math.sqrt(far.sum())
-    sha = None
-    if log.path:
-        import hashlib
-
-        try:
-            sha = hashlib.sha256(open(log.path, "rb").read()).hexdigest()
-        except OSError:
-            sha = None
+    sha = log.sha256  # of the bytes read_log read: the file is not opened again
     return Calibration(
         sensor=sensor, channels=tuple(channels), gain=tuple(float(v) for v in gain),
         gain_se=tuple(float(v) for v in gain_se), offset=tuple(float(v) for v in offset),

@@ -559,12 +559,28 @@ def resolve_input_file(file: str, key: str, base: Path, name: Any, what: str = "
 def _inputs_from_csv(file: str, key: str, base: Path, name: Any, duration: float) -> tuple[Inputs, str]:
     path = resolve_input_file(file, key, base, name)
     shown_name = name[:60]
-    if path.stat().st_size > MAX_CSV_BYTES:
-        raise ScenarioError(file, key, f"'{shown_name}' is larger than {MAX_CSV_BYTES // 2**20} MiB")
+    from ..files import MAGIC_BYTES, read_bounded, refuse_compressed
+    from ..logs import csv_head
+
+    def refused(_file: str, at: str | None, reason: str) -> ScenarioError:
+        return ScenarioError(file, key, f"'{shown_name}': {at + ': ' if at else ''}{reason}")
+
+    data = read_bounded(path, MAX_CSV_BYTES, "inputs file", error=refused)
+    refuse_compressed(str(path), data[:MAGIC_BYTES], "table", error=refused)
     try:
+        _, start, _ = csv_head(data, str(path), "table")
+    except ScenarioError as exc:
+        raise refused(str(path), exc.key, exc.reason) from None
+    try:
+        import io
+
         import pandas as pd
 
-        table = pd.read_csv(path, dtype=str, keep_default_na=False)
+        buffer = io.BytesIO(data)
+        buffer.seek(start)
+        table = pd.read_csv(buffer, dtype=str, keep_default_na=False, compression=None, encoding="utf-8")
+    except MemoryError:
+        raise
     except Exception:  # noqa: BLE001 - pandas raises many kinds; never echo the content
         raise ScenarioError(file, key, f"cannot read '{shown_name}' as a CSV table") from None
     cols = [str(c).strip() for c in table.columns]

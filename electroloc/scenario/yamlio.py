@@ -177,21 +177,18 @@ def parse_yaml(text: str, file: str) -> Any:
 
 
 def load_yaml(path: str | Path, what: str = "file") -> Any:
-    """Read and parse a YAML file with the limits above."""
+    """Read and parse a YAML file with the limits above (a regular file of at most :data:`MAX_BYTES`).
+
+    Raises
+    ------
+    ScenarioError
+        Not found, not a regular file (a FIFO would block), larger than :data:`MAX_BYTES`, not UTF-8, or
+        refused by :func:`parse_yaml`.
+    """
+    from ..files import read_bounded
+
     file = str(path)
-    try:
-        p = Path(path)
-        size = p.stat().st_size
-        if size > MAX_BYTES:
-            raise ScenarioError(file, None,
-                                f"the {what} is {size / 2**20:.1f} MiB, larger than {MAX_BYTES // 2**20} MiB")
-        raw = p.read_bytes()
-    except FileNotFoundError:
-        raise ScenarioError(file, None, f"{what} not found") from None
-    except IsADirectoryError:
-        raise ScenarioError(file, None, f"is a folder, not a {what}") from None
-    except (OSError, ValueError) as exc:
-        raise ScenarioError(file, None, f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
+    raw = read_bounded(path, MAX_BYTES, what)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError:

@@ -215,11 +215,12 @@ def unit_key(scenario: Scenario, observer: str, runs: int) -> str:
     index = [o.name for o in scenario.observers].index(observer)
     raw["observers"] = [scenario.raw["observers"][index]]
     files = {}
+    from ..files import read_bounded
+    from ..scenario.build import MAX_CSV_BYTES
+
     for f in scenario.input_files:
-        try:
-            files[f] = sha256_bytes(Path(f).read_bytes())
-        except OSError as exc:
-            raise ElectrolocError(f"{scenario.path}: cannot read {f}: {exc.strerror or exc}") from None
+        files[f] = sha256_bytes(read_bounded(Path(f), MAX_CSV_BYTES, "inputs file", error=lambda file, _key, reason:
+                                             ElectrolocError(f"{scenario.path}: cannot read {file}: {reason}")))
     spec = scenario.observers[index]
     content = {
         "format": UNIT_FORMAT,
