@@ -36,8 +36,8 @@ from typing import BinaryIO
 
 from .errors import ElectrolocError, ScenarioError
 
-__all__ = ["COMPRESSED_SUFFIXES", "Refusal", "csv_columns", "open_regular", "read_bounded", "read_limited",
-           "refuse_compressed"]
+__all__ = ["COMPRESSED_SUFFIXES", "Refusal", "csv_columns", "not_regular", "open_regular", "read_bounded",
+           "read_limited", "refuse_compressed"]
 
 #: Builds the error raised for ``file``, at ``key`` (or None), with ``reason``; :class:`ScenarioError` is one.
 Refusal = Callable[[str, "str | None", str], ElectrolocError]
@@ -65,6 +65,15 @@ def _kind(mode: int) -> str:
     if stat.S_ISSOCK(mode):
         return "a socket"
     return "not a regular file"
+
+
+def not_regular(path: str | Path) -> str | None:
+    """What ``path`` is when it exists and is not a regular file (``a named pipe (FIFO)``), else None."""
+    try:
+        mode = os.stat(path).st_mode
+    except (OSError, ValueError):
+        return None
+    return None if stat.S_ISREG(mode) else _kind(mode)
 
 
 def _not_regular(file: str, what: str, mode: int, error: Refusal) -> ElectrolocError:

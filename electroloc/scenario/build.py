@@ -552,6 +552,11 @@ def resolve_input_file(file: str, key: str, base: Path, name: Any, what: str = "
     if root != path and root not in path.parents:
         raise ScenarioError(file, key, f"'{name[:60]}' lies outside the scenario's folder {root}; copy it there")
     if not path.is_file():
+        from ..files import not_regular
+
+        kind = not_regular(path)
+        if kind is not None:
+            raise ScenarioError(file, key, f"{what} '{name[:60]}' is {kind}, not a regular file")
         raise ScenarioError(file, key, f"{what} '{name[:60]}' not found in {root}")
     return path
 
