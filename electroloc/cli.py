@@ -519,10 +519,12 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     free = None
     if model.supports("symbolic") and first.free_value == "model":
         free = float(first.bound_sensor().free_values()[model.channels.index(model.detection)])
+    from .logs import log_size
     from .resources import estimate_log
 
-    _sized(estimate_log(log))
-    recorded = read_log(log, sensor, model.channels, free, model.detection)
+    size = log_size(log)
+    _sized(estimate_log(log, found=size))
+    recorded = read_log(log, sensor, model.channels, free, model.detection, sized=size)
     _progress(f"read {log}: {describe(recorded)}")
     from .resources import estimate_estimate
 
@@ -571,10 +573,12 @@ def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: 
         raise ElectrolocError(f"--sensor: {exc}") from None
     cfg = load_config(config, sensor=sensor)
     quantities = [q.strip() for q in fit.split(",") if q.strip()]
+    from .logs import log_size
     from .resources import estimate_log
 
-    _sized(estimate_log(log))
-    recorded = read_log(log, sensor, model.channels)
+    size = log_size(log)
+    _sized(estimate_log(log, found=size))
+    recorded = read_log(log, sensor, model.channels, sized=size)
     result = run(recorded, cfg, sensor, quantities)
     for row in result.to_frame().itertuples(index=False):
         _progress(f"  {row.quantity}{f'[{row.channel}]' if row.channel else ''} = {row.value:.6g} "

@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from .errors import ScenarioError
-from .files import MAGIC_BYTES, csv_columns, open_regular, read_bounded, refuse_compressed
+from .files import MAGIC_BYTES, csv_columns, open_regular, read_limited, refuse_compressed
 
 __all__ = ["LOG_VERSION", "Log", "LogSize", "check_scale", "csv_head", "describe", "log_header", "log_size",
            "read_log", "write_log"]
@@ -170,7 +170,7 @@ def _parse_header(line: str) -> dict[str, Any]:
 
 
 def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value: float | None = None,
-             detection: str | None = None) -> Log:
+             detection: str | None = None, sized: LogSize | None = None) -> Log:
     """Read and validate a log file for a sensor with ``channels``.
 
     Parameters
@@ -188,6 +188,9 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
         unit check.
     detection : str, optional
         The detection channel.
+    sized : LogSize, optional
+        What :func:`log_size` found for the memory check: a file that is no
+        longer the one sized is refused.
 
     Raises
     ------
@@ -201,10 +204,13 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
     data = b""
     if p.suffix.lower() == ".parquet":
         with open_regular(p, "log") as fh:
+            _same_as_sized(fh, file, sized)
             table, header = _read_parquet(fh, file)
             digest = _sha256(fh)
     else:
-        data = read_bounded(p, MAX_LOG_BYTES, "log", "split the log")
+        with open_regular(p, "log") as fh:
+            _same_as_sized(fh, file, sized)
+            data = read_limited(fh, MAX_LOG_BYTES, file, "log", "split the log")
         digest = hashlib.sha256(data).hexdigest()
         refuse_compressed(file, data[:MAGIC_BYTES], "log")
         comment, start, skip = csv_head(data, file)
@@ -551,11 +557,16 @@ class LogSize:
         for Parquet the values its data pages hold (checked against the
         footer's row count).
     parquet : bool
+    identity : tuple of int
+        The file's device, inode, size and modification time when sized:
+        :func:`read_log` given this size refuses a file that differs (a log
+        swapped or grown between the memory check and the reading).
     """
 
     bytes: int
     cells: int
     parquet: bool
+    identity: tuple[int, ...] = ()
 
 
 def _parquet_file(fh, file: str, size: int):
@@ -642,8 +653,9 @@ def log_size(path: str | Path) -> LogSize:
     p = Path(path)
     with open_regular(p, "log") as fh:
         size = _check_log_size(fh, file)
+        identity = _identity(fh)
         if p.suffix.lower() == ".parquet":
-            return LogSize(size, _parquet_file(fh, file, size)[1], True)
+            return LogSize(size, _parquet_file(fh, file, size)[1], True, identity)
         head = fh.read(MAX_HEADER_CHARS * 4)
         refuse_compressed(file, head[:MAGIC_BYTES], "log")
         _, start, _ = csv_head(head, file)  # all it reads is in head (it refuses a longer search)
@@ -653,7 +665,20 @@ def log_size(path: str | Path) -> LogSize:
         while read < size and (chunk := fh.read(min(block, MAX_LOG_BYTES + 1 - read))):
             lines += chunk.count(b"\n")
             read += len(chunk)
-    return LogSize(size, lines * columns, False)
+    return LogSize(size, lines * columns, False, identity)
+
+
+def _identity(fh) -> tuple[int, ...]:
+    import os
+
+    st = os.fstat(fh.fileno())
+    return (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns)
+
+
+def _same_as_sized(fh, file: str, sized: LogSize | None) -> None:
+    if sized is not None and sized.identity and _identity(fh) != sized.identity:
+        raise ScenarioError(file, None, "changed after it was sized for the memory check (replaced or written to); "
+                                        "run the command again once the log is complete")
 
 
 def _read_parquet(fh, file: str):

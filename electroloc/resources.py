@@ -41,8 +41,12 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import EllipsisType
+from typing import TYPE_CHECKING
 
 from .errors import ResourceError
+
+if TYPE_CHECKING:
+    from .logs import LogSize
 
 __all__ = [
     "Memory", "Need", "Plan", "available_memory", "check", "estimate_estimate", "estimate_log", "estimate_montecarlo",
@@ -566,7 +570,7 @@ def estimate_observability(scenarios: Sequence, order: int | None = None) -> Pla
     return Plan("observability", tuple(needs))
 
 
-def estimate_log(path: str | Path, key: str = "LOG") -> Plan:
+def estimate_log(path: str | Path, key: str = "LOG", found: LogSize | None = None) -> Plan:
     """What reading the log ``path`` needs (``estimate``, ``calibrate``), from its size on disk and its cells.
 
     The cells are counted through the checks the reader makes
@@ -582,7 +586,7 @@ def estimate_log(path: str | Path, key: str = "LOG") -> Plan:
     """
     from .logs import log_size
 
-    found = log_size(path)
+    found = log_size(path) if found is None else found
     size = found.bytes
     if found.parquet:
         need = max(size * LOG_PER_PARQUET_BYTE, found.cells * LOG_PER_PARQUET_CELL)

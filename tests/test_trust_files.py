@@ -285,6 +285,23 @@ def test_line_numbers_still_count_the_comment_and_blank_lines(folder):
     assert "long.csv: line 4: has 5 fields; the header has 4" in proc.stderr, proc.stderr
 
 
+def test_a_log_that_changes_between_the_memory_check_and_the_reading_is_refused(folder, monkeypatch):
+    """The sizing step may not be bypassed by writing to (or replacing) the log after it was sized."""
+    import electroloc.logs
+
+    sized = electroloc.logs.log_size
+
+    def then_grown(path):
+        found = sized(path)
+        with open(path, "a", encoding="utf-8") as fh:
+            fh.write("".join(f"{1 + 0.01 * k:g},1,0,{FREE:.6g}\n" for k in range(1000)))
+        return found
+
+    monkeypatch.setattr(electroloc.logs, "log_size", then_grown)
+    refused(here(folder, "estimate", "log.csv", "--config", "cfg.yaml", "--out", "out"),
+            "log.csv: changed after it was sized for the memory check", out=folder / "out")
+
+
 def test_running_out_of_memory_while_reading_says_so(folder, monkeypatch):
     """Not "cannot read it as a CSV table": a MemoryError inside the reader is the out-of-memory line."""
     import pandas as pd
