@@ -9,7 +9,8 @@ is opened here, and only here:
   would block or never end); it is then opened with ``O_NONBLOCK`` (so a
   FIFO swapped in between the two cannot block the ``open``) and the open
   descriptor is ``fstat``-ed and checked again: what is read is what was
-  checked.
+  checked. The descriptor stays non-blocking (a regular file's reads never
+  wait; a "regular" file of ``/proc`` that would, fails at once).
 * **Bounded.** Every read takes at most a cap of bytes, named in the
   message with the way to raise it where there is one.
 * **Not compressed.** :func:`refuse_compressed` refuses a table whose name
@@ -28,6 +29,7 @@ its own kind (``run.json`` gives an :class:`~electroloc.errors.OutputError`).
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import stat
 from collections.abc import Callable, Iterator
@@ -127,8 +129,8 @@ def open_regular(path: str | Path, what: str = "file", error: Refusal | None = N
         after = os.fstat(fd)
         if not stat.S_ISREG(after.st_mode):
             raise _not_regular(file, what, after.st_mode, error)
-        if hasattr(os, "set_blocking"):
-            os.set_blocking(fd, True)
+        # O_NONBLOCK stays: a read of a regular file never waits for it, and a "regular" file of /proc
+        # that would wait (/proc/kmsg) fails at once instead.
         fh = os.fdopen(fd, "rb")
     except BaseException:
         os.close(fd)
@@ -161,6 +163,8 @@ def read_limited(fh: BinaryIO, limit: int, file: str, what: str = "file", knob: 
         # cap if the file grew since.
         want = min(size, limit) + 1
         data = fh.read(want)
+        if data is None:  # it would wait (O_NONBLOCK): not a file whose content is there to read
+            raise BlockingIOError(errno.EAGAIN, "it would wait for data (not an ordinary file)")
         if len(data) == want and want <= limit:
             parts, total = [data], len(data)
             while total <= limit and (chunk := fh.read(min(_BLOCK, limit + 1 - total))):

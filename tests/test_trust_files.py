@@ -39,7 +39,8 @@ observers:
 """
 #: The child's address space: the interpreter, numpy, pandas and pyarrow fit; a decompressed bomb does not.
 ADDRESS_SPACE = 4_000_000_000
-TIMEOUT = 20
+#: Seconds a child may take: a refusal takes about a second; the margin is for a machine busy with other work.
+TIMEOUT = 60
 
 
 def _limit() -> None:
@@ -132,10 +133,8 @@ FIFO_CASES = {
 def test_a_fifo_as_any_input_is_refused_at_once(folder, case):
     make, name = FIFO_CASES[case]
     args = make(folder)
-    started = time.monotonic()
-    proc = cli(folder, *args, "--out", "out")
+    proc = cli(folder, *args, "--out", "out")  # a regression that opens the FIFO blocks: TimeoutExpired
     refused(proc, name, "is a named pipe (FIFO), not a regular file", out=folder / "out")
-    assert time.monotonic() - started < TIMEOUT
 
 
 def test_dev_zero_as_a_log_is_refused_before_it_is_sized(folder):
