@@ -366,14 +366,7 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
             offset = mean - gain * free_model
             offset_se = sigma / math.sqrt(far.sum())
     unknown_cov = cov * np.outer(scale, scale)
-    sha = None
-    if log.path:
-        import hashlib
-
-        try:
-            sha = hashlib.sha256(open(log.path, "rb").read()).hexdigest()
-        except OSError:
-            sha = None
+    sha = log.sha256  # of the bytes read_log read: the file is not opened again
     result = Calibration(
         sensor=sensor, channels=tuple(channels), gain=tuple(float(v) for v in gain),
         gain_se=tuple(float(v) for v in gain_se), offset=tuple(float(v) for v in offset),
