@@ -40,6 +40,7 @@ from typing import TYPE_CHECKING, Any
 from ._version import __version__
 from .errors import (
     CacheError,
+    CacheTrustError,
     DomainError,
     ElectrolocError,
     OutputError,
@@ -93,6 +94,7 @@ __all__ = [
     "PARAMETERS",
     "PHYSICAL",
     "CacheError",
+    "CacheTrustError",
     "DomainError",
     "ElectrolocError",
     "OutputError",

@@ -121,6 +121,29 @@ class CacheError(OutputError):
     """The cache folder of tabulated sensor models cannot be created or written."""
 
 
+class CacheTrustError(CacheError):
+    """A cache folder or the cache key is not safe to trust (others may write it); refused, as ssh refuses a key.
+
+    Attributes
+    ----------
+    path : str
+        The folder or file refused.
+    reason : str
+        What is wrong with it, e.g. ``is writable by group or others (mode 0777)``.
+    fix : str
+        What to do, e.g. ``run `chmod go-w /path```.
+    """
+
+    def __init__(self, path: Any, reason: str, fix: str):
+        self.path = str(path)
+        self.reason = reason
+        self.fix = fix
+        super().__init__(str(self))
+
+    def __str__(self) -> str:
+        return f"{self.reason}; {self.fix}"
+
+
 class ResourceError(ElectrolocError):
     """The work asked for would not fit in the memory or time available.
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import subprocess
@@ -14,7 +15,7 @@ import pytest
 from conftest import SCENARIOS
 from electroloc import SymbolicSensor, load_sensor
 from electroloc.sensor import compiled as cc
-from electroloc.sensor.cache import CacheWarning
+from electroloc.sensor.cache import CacheWarning, cache_secret
 
 PARAMS = {"conductivity": 0.01, "tension": 1.0, "radius": 0.05, "spacing": 1.0}
 
@@ -103,10 +104,6 @@ def test_a_warm_observe_does_not_import_sympy(tmp_path):
 
 
 # --------------------------------------------------------------- never trusted
-def _digest(payload):
-    return cc._digest(payload)
-
-
 def _rewrite(path, edit):
     stored = json.loads(path.read_text())
     edit(stored)
@@ -114,9 +111,19 @@ def _rewrite(path, edit):
 
 
 def _resign(edit):
+    """Edit the payload and sign it again with this user's cache key: what passes the MAC must still be checked."""
     def apply(stored):
         edit(stored["payload"])
-        stored["sha256"] = _digest(stored["payload"])
+        stored["mac"] = cc._mac(cache_secret(), stored["key"], stored["payload"])
+    return apply
+
+
+def _rehash(edit):
+    """Edit the payload and recompute the SHA-256 the old checker compared (the key is not known to an editor)."""
+    def apply(stored):
+        edit(stored["payload"])
+        text = json.dumps(stored["payload"], sort_keys=True, separators=(",", ":"))
+        stored["sha256"] = hashlib.sha256(text.encode("utf-8")).hexdigest()
     return apply
 
 
@@ -126,6 +133,15 @@ CORRUPTIONS = {
     "source edited": lambda p: _rewrite(p, lambda s: s["payload"]["functions"]["fused"].update(
         source=s["payload"]["functions"]["fused"]["source"].replace("2*", "3*", 1))),
     "other key": lambda p: _rewrite(p, lambda s: s["key"].update(fingerprint="0" * 64)),
+    "source edited, re-hashed": lambda p: _rewrite(p, _rehash(lambda pl: pl["functions"]["fused"].update(
+        source=pl["functions"]["fused"]["source"].replace("2*", "3*", 1)))),
+    "no mac": lambda p: _rewrite(p, lambda s: s.pop("mac")),
+    "an attribute, signed": lambda p: _rewrite(p, _resign(lambda pl: pl["functions"]["margin"].update(
+        source=pl["functions"]["margin"]["source"].replace("abs(", "abs.__call__(", 1)))),
+    "a builtin, signed": lambda p: _rewrite(p, _resign(lambda pl: pl["functions"]["margin"]["globals"].update(
+        abs=["builtins", "open"]))),
+    "numpy I/O, signed": lambda p: _rewrite(p, _resign(lambda pl: pl["functions"]["margin"]["globals"].update(
+        abs=["numpy", "save"]))),
     "foreign module": lambda p: _rewrite(p, _resign(lambda pl: pl["functions"]["margin"]["globals"].update(
         cos=["os", "system"]))),
     "syntax error": lambda p: _rewrite(p, _resign(lambda pl: pl["functions"]["margin"].update(source="def ("))),

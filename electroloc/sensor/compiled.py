@@ -31,22 +31,35 @@ closures, and every module reached must have its source. Others are
 compiled in memory every time, as before. A plugin opts out with
 ``compiled_cache = False``.
 
-Integrity
----------
-An entry is used only if its stored key equals the expected one, its
-SHA-256 matches, every global name it needs resolves to the numpy,
-``math`` or builtin object it names, and its source compiles to functions
-of the expected arguments; anything else (stale, truncated, corrupt,
-edited) is rebuilt with a :class:`~electroloc.sensor.cache.CacheWarning`,
-never trusted. Files are written to a temporary name and renamed into
-place. An unwritable cache folder is not an error here (the code is then
+Trust
+-----
+A cache file never decides what runs. An entry is used only if its
+stored key equals the expected one and its HMAC-SHA256, under this user's
+cache key kept outside the cache (:func:`electroloc.sensor.cache.cache_secret`),
+verifies: an entry electroloc did not write itself with that key (edited
+and re-hashed, copied from another user) is rebuilt, never compiled. And
+even an authenticated entry's source is only compiled if it parses to the
+shape lambdify writes and nothing else (:func:`check_source`): one plain
+function of assignments and a return, over names, numbers, arithmetic,
+comparisons and calls of pure numeric functions (numpy's ufuncs and a few
+of its array functions, ``math``'s functions, a few builtins such as
+``abs``); no attribute, subscript, import, string, lambda or other
+statement. The global names it needs must resolve to such functions or
+to numbers. Anything else (stale, truncated, corrupt, edited, not
+authenticated) is rebuilt with a :class:`~electroloc.sensor.cache.CacheWarning`;
+a cache folder others can write is refused
+(:class:`~electroloc.errors.CacheTrustError`). Files are written to a
+temporary name and renamed into place. An unwritable cache folder (or a
+cache key that cannot be made) is not an error here (the code is then
 compiled in memory): a warning says so, once per process.
 """
 
 from __future__ import annotations
 
+import ast
 import builtins
 import hashlib
+import hmac
 import importlib
 import json
 import linecache
@@ -59,12 +72,12 @@ from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 from typing import Any
 
-from ..errors import CacheError
-from .cache import ENV_VAR, CacheWarning, cache_dir, key_hash
+from ..errors import CacheError, CacheTrustError, shown
+from .cache import ENV_VAR, CacheWarning, cache_dir, cache_secret, key_hash, mac, trusted_folder
 
 __all__ = [
-    "COMPILED_FORMAT", "compiled_path", "function_record", "library_versions", "load_entry", "load_function",
-    "source_fingerprint", "store_entry",
+    "COMPILED_FORMAT", "check_source", "compiled_path", "function_record", "library_versions", "load_entry",
+    "load_function", "source_fingerprint", "store_entry",
 ]
 
 #: Bump when the entry layout or what lambdify is asked for changes: old entries are then rebuilt.
@@ -72,6 +85,20 @@ COMPILED_FORMAT = 1
 
 #: The modules a compiled function may take its global names from.
 NAMESPACE_MODULES = ("numpy", "math", "builtins")
+
+#: numpy functions other than ufuncs a compiled function may call (what NumPyPrinter writes for
+#: Piecewise, Min, Max and matrices); every numpy ufunc is allowed too.
+NUMPY_FUNCTIONS = frozenset({"select", "where", "amin", "amax", "array", "asarray"})
+#: builtins a compiled function may call (the math printer writes abs, min and max).
+BUILTIN_FUNCTIONS = frozenset({"abs", "min", "max", "pow", "round", "float", "int", "complex", "bool"})
+
+#: Syntax a compiled function may contain (see :func:`check_source`): one plain function of
+#: assignments and a return over names, numbers, arithmetic, comparisons and calls.
+SYNTAX = (
+    ast.Module, ast.FunctionDef, ast.arguments, ast.arg, ast.Assign, ast.Return, ast.Name, ast.Load, ast.Store,
+    ast.Constant, ast.BinOp, ast.UnaryOp, ast.BoolOp, ast.Compare, ast.IfExp, ast.Call, ast.keyword, ast.List,
+    ast.Tuple, ast.operator, ast.unaryop, ast.boolop, ast.cmpop,
+)
 
 #: Libraries whose version (not their source) goes into the key.
 VERSIONED = ("sympy", "mpmath", "numpy")
@@ -271,32 +298,125 @@ def function_record(fn: Callable) -> dict[str, Any] | None:
         if where is None:
             return None
         names[name] = where
-    return {
+    record = {
         "source": "".join(lines),
         "name": fn.__name__,
         "args": list(code.co_varnames[:code.co_argcount]),
         "globals": names,
     }
+    try:
+        check_source(record)
+    except ValueError:
+        return None  # not the plain arithmetic the cache holds: compiled in memory each time
+    return record
 
 
-def load_function(record: Mapping[str, Any], label: str) -> Callable:
-    """Re-create a function from :func:`function_record`'s record.
+def _safe_global(module_name: str, attr: str) -> Any:
+    """The object ``module.attr`` if a compiled function may use it (a pure numeric function or a number)."""
+    if module_name not in NAMESPACE_MODULES:
+        raise ValueError(f"a global name from module {module_name!r}")
+    if not isinstance(attr, str) or not attr.isidentifier() or attr.startswith("_"):
+        raise ValueError(f"global {module_name}.{shown(attr)} is not allowed")
+    module = importlib.import_module(module_name)
+    value = getattr(module, attr, None)
+    if type(value) in (int, float, complex, bool):
+        return value
+    if module_name == "numpy":
+        import numpy
+
+        ok = isinstance(value, numpy.ufunc) or (attr in NUMPY_FUNCTIONS and callable(value))
+    elif module_name == "math":
+        ok = isinstance(value, types.BuiltinFunctionType)
+    else:
+        ok = attr in BUILTIN_FUNCTIONS and callable(value)
+    if not ok:
+        raise ValueError(f"global {module_name}.{attr} is not a numeric function or a number")
+    return value
+
+
+def check_source(record: Mapping[str, Any]) -> ast.Module:
+    """Parse a record's source and check that it is plain arithmetic, as lambdify writes; return the tree.
+
+    Allowed: one function ``def name(args):`` (plain positional arguments,
+    no defaults, decorators or annotations) whose body is assignments to
+    names and a final return, over names, numbers, arithmetic, comparisons,
+    conditional expressions, lists, tuples and calls of a global name. Every
+    global name must be one of the record's ``globals``, each a numpy ufunc,
+    one of :data:`NUMPY_FUNCTIONS`, a ``math`` function, one of
+    :data:`BUILTIN_FUNCTIONS` or a number. No name may start with ``_``
+    except the function's own.
 
     Raises
     ------
     ValueError
-        The record is malformed, names a module outside
-        :data:`NAMESPACE_MODULES` or an attribute it lacks, does not
-        compile, or does not define a function of the recorded arguments.
+        Anything else (the message names the first offence).
     """
+    source, name, args = record["source"], record["name"], record["args"]
+    globals_ = record["globals"]
+    if not isinstance(source, str) or not isinstance(name, str) or not isinstance(globals_, Mapping) \
+            or not isinstance(args, list) or not all(isinstance(a, str) for a in args):
+        raise ValueError("the record's fields have the wrong types")
+    tree = ast.parse(source, mode="exec")
+    if len(tree.body) != 1 or not isinstance(tree.body[0], ast.FunctionDef):
+        raise ValueError("the source is not one function definition")
+    fn = tree.body[0]
+    a = fn.args
+    if fn.name != name or fn.decorator_list or fn.returns is not None or a.posonlyargs or a.vararg or a.kwonlyargs \
+            or a.kwarg or a.defaults or a.kw_defaults or [x.arg for x in a.args] != list(args) \
+            or any(x.annotation is not None for x in a.args):
+        raise ValueError(f"the source does not define a plain function {name}({', '.join(args)})")
+    body = fn.body
+    if not body or not isinstance(body[-1], ast.Return) or body[-1].value is None \
+            or not all(isinstance(st, ast.Assign) for st in body[:-1]):
+        raise ValueError("the function's body is not assignments then a return")
+    local = set(args)
+    for st in body[:-1]:
+        assert isinstance(st, ast.Assign)
+        if len(st.targets) != 1 or not isinstance(st.targets[0], ast.Name):
+            raise ValueError(f"line {st.lineno}: an assignment to something other than one name")
+        local.add(st.targets[0].id)
+    for node in ast.walk(fn):
+        if not isinstance(node, SYNTAX):
+            raise ValueError(f"line {getattr(node, 'lineno', '?')}: {type(node).__name__} is not allowed")
+        if isinstance(node, ast.Constant) and type(node.value) not in (int, float, complex, bool, type(None)):
+            raise ValueError(f"line {node.lineno}: a {type(node.value).__name__} constant is not allowed")
+        if isinstance(node, ast.Name):
+            if node.id.startswith("_"):
+                raise ValueError(f"line {node.lineno}: the name {node.id!r} is not allowed")
+            if node.id not in local:
+                if node.id not in globals_:
+                    raise ValueError(f"line {node.lineno}: the name {node.id!r} is not bound")
+                where = globals_[node.id]
+                if not isinstance(where, (list, tuple)) or len(where) != 2:
+                    raise ValueError(f"global {node.id!r}: not a [module, attribute] pair")
+                _safe_global(*where)
+        if isinstance(node, ast.Call) and not (isinstance(node.func, ast.Name) and node.func.id not in local):
+            raise ValueError(f"line {node.lineno}: a call of something other than a global name")
+        if isinstance(node, ast.keyword) and node.arg is None:
+            raise ValueError(f"line {node.value.lineno}: ** arguments are not allowed")
+    return tree
+
+
+def load_function(record: Mapping[str, Any], label: str) -> Callable:
+    """Re-create a function from :func:`function_record`'s record (after :func:`check_source` accepts it).
+
+    Raises
+    ------
+    ValueError
+        The record is malformed, is not the plain arithmetic
+        :func:`check_source` allows, names a global outside the numeric
+        functions and numbers of :data:`NAMESPACE_MODULES`, or does not
+        define a function of the recorded arguments.
+    """
+    tree = check_source(record)
     source, name, args = record["source"], record["name"], list(record["args"])
-    namespace: dict[str, Any] = {"__builtins__": builtins}
+    namespace: dict[str, Any] = {"__builtins__": {}}
     for global_name, (module_name, attr) in dict(record["globals"]).items():
-        if module_name not in NAMESPACE_MODULES:
-            raise ValueError(f"global name {global_name!r} from module {module_name!r}")
-        namespace[global_name] = getattr(importlib.import_module(module_name), attr)
+        if not isinstance(global_name, str) or not global_name.isidentifier() or global_name.startswith("_"):
+            raise ValueError(f"global name {shown(global_name)} is not allowed")
+        namespace[global_name] = _safe_global(module_name, attr)
     filename = f"<electroloc-compiled {label}>"
-    exec(compile(source, filename, "exec"), namespace)  # noqa: S102 - electroloc's own generated code
+    exec(compile(tree, filename, "exec"), namespace)  # noqa: S102 - checked arithmetic of an authenticated entry
     fn = namespace.get(name)
     if not isinstance(fn, types.FunctionType) or list(fn.__code__.co_varnames[:fn.__code__.co_argcount]) != args:
         raise ValueError(f"the source does not define {name}({', '.join(args)})")
@@ -311,27 +431,56 @@ def compiled_path(sensor: str, key: Mapping[str, Any]) -> Path:
     return cache_dir() / "compiled" / f"{sensor}-{key_hash(key)}.json"
 
 
-def _digest(payload: Mapping[str, Any]) -> str:
+def _mac(secret: bytes, key: Mapping[str, Any], payload: Mapping[str, Any]) -> str:
     text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
-    return hashlib.sha256(text.encode("utf-8")).hexdigest()
+    return mac(secret, "compiled", key, [text.encode("utf-8")])
+
+
+def _warn_unwritable(exc: OSError | CacheError, folder: Path) -> None:
+    """Say once per process that the cache cannot be used (its folder cannot be written, or no key can be made)."""
+    global _WARNED_UNWRITABLE
+    if not _WARNED_UNWRITABLE:
+        _WARNED_UNWRITABLE = True
+        if isinstance(exc, OSError):
+            text = (f"cache folder {folder}: cannot be written ({exc.strerror or exc}); sensor code is compiled in "
+                    f"memory each run; set {ENV_VAR} to a writable folder")
+        else:
+            text = f"{exc}; sensor code is compiled in memory each run"
+        warnings.warn(text, CacheWarning, stacklevel=4)
 
 
 def load_entry(sensor: str, key: Mapping[str, Any]) -> dict[str, Any] | None:
     """The stored payload of ``key`` (its ``functions``, ``free`` and ``srepr``), or None.
 
-    Absent: ``None`` silently. Stale or corrupt: ``None`` with a
-    :class:`CacheWarning` (the caller rebuilds and overwrites it).
+    Absent: ``None`` silently. Stale, corrupt or not authenticated by this
+    user's cache key: ``None`` with a :class:`CacheWarning` (the caller
+    rebuilds and overwrites it).
+
+    Raises
+    ------
+    CacheTrustError
+        The cache folder, its ``compiled`` subfolder or the key file is not safe to trust.
     """
+    trusted_folder("compiled")
     path = compiled_path(sensor, key)
     if not path.is_file():
         return None
     try:
+        secret = cache_secret()
+    except CacheTrustError:
+        raise
+    except CacheError as exc:  # no key and none can be made: nothing is trusted, nothing stored
+        _warn_unwritable(exc, path.parent)
+        return None
+    try:
         stored = json.loads(path.read_text(encoding="utf-8"))
-        if not isinstance(stored, dict) or stored.get("key") != json.loads(json.dumps(key)):
+        expected = json.loads(json.dumps(key))
+        if not isinstance(stored, dict) or stored.get("key") != expected:
             raise ValueError("its key does not match")
-        payload = stored.get("payload")
-        if not isinstance(payload, dict) or stored.get("sha256") != _digest(payload):
-            raise ValueError("its checksum does not match")
+        payload, tag = stored.get("payload"), stored.get("mac")
+        if not isinstance(payload, dict) or not isinstance(tag, str) \
+                or not hmac.compare_digest(tag, _mac(secret, expected, payload)):
+            raise ValueError("it is not authenticated by your cache key")
     except Exception as exc:  # noqa: BLE001 - any unreadable file is rebuilt
         warn_rebuild(path, exc)
         return None
@@ -346,29 +495,36 @@ def warn_rebuild(path: Path, exc: BaseException) -> None:
 
 
 def store_entry(sensor: str, key: Mapping[str, Any], payload: Mapping[str, Any]) -> Path | None:
-    """Write ``payload`` under ``key`` atomically; return the path, or None if the cache cannot be written.
+    """Write ``payload`` under ``key`` atomically, with its MAC; return the path, or None if it cannot be written.
 
-    An unwritable cache folder gives one :class:`CacheWarning` per process
-    (the code is then compiled in memory each time), never an error.
+    An unwritable cache folder, or a cache key that cannot be made, gives
+    one :class:`CacheWarning` per process (the code is then compiled in
+    memory each time), never an error.
+
+    Raises
+    ------
+    CacheTrustError
+        The cache folder, its ``compiled`` subfolder or the key file is not safe to trust.
     """
-    global _WARNED_UNWRITABLE
     path = compiled_path(sensor, key)
-    text = json.dumps({"key": key, "payload": payload, "sha256": _digest(payload)}, sort_keys=True)
     tmp = None
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        trusted_folder("compiled", create=True)
+        secret = cache_secret()
+        canonical = json.loads(json.dumps(key))
+        text = json.dumps({"key": key, "payload": payload, "mac": _mac(secret, canonical, payload)}, sort_keys=True)
         fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
         with os.fdopen(fd, "w", encoding="utf-8") as fh:
             fh.write(text)
         os.replace(tmp, path)
-    except OSError as exc:
+    except CacheTrustError:
         if tmp is not None:
             Path(tmp).unlink(missing_ok=True)
-        if not _WARNED_UNWRITABLE:
-            _WARNED_UNWRITABLE = True
-            error = CacheError(f"cache folder {path.parent}: cannot be written ({exc.strerror or exc}); "
-                               f"sensor code is compiled in memory each run; set {ENV_VAR} to a writable folder")
-            warnings.warn(str(error), CacheWarning, stacklevel=3)
+        raise
+    except (OSError, CacheError) as exc:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        _warn_unwritable(exc, path.parent)
         return None
     except BaseException:
         if tmp is not None:
