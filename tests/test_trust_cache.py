@@ -304,3 +304,52 @@ def test_a_trust_error_is_one_line_and_survives_pickling():
     assert str(back) == str(err) == ("cache folder /c is writable by group or others (mode 0777); "
                                      "run `chmod go-w /c`")
     assert (back.path, back.fix) == ("/c", "run `chmod go-w /c`")
+
+
+# ------------------------------------------------- what a compiled entry may say
+def test_what_lambdify_writes_is_cached_and_loads_to_the_same_numbers():
+    import sympy as sp
+
+    d, a = sp.symbols("d alpha")
+    exprs = [sp.Piecewise((d, d > 1), (a, True)), sp.Max(d, a), sp.sign(d) * sp.atan2(a, d), sp.exp(-d) * sp.Abs(a),
+             sp.Heaviside(d - 2), sp.sqrt(d) ** 3 / (1 + sp.cos(a) ** 2)]
+    for expr in exprs:
+        for modules in ("numpy", "math"):
+            fn = sp.lambdify((d, a), expr, modules=modules, cse=True)
+            record = cc.function_record(fn)
+            if record is None:  # numpy's Max is reduce(maximum, ...): functools is outside the namespace
+                assert (expr, modules) == (exprs[1], "numpy")
+                continue
+            again = cc.load_function(json.loads(json.dumps(record)), "test")
+            for x, y in ((0.5, -0.3), (2.5, 0.7), (1.0, 0.0)):
+                assert np.array_equal(np.asarray(again(x, y)), np.asarray(fn(x, y))), (expr, modules)
+
+
+GOOD = {"source": "def f(d, alpha):\n    x0 = sin(alpha)\n    return [d*x0, abs(x0)**2]\n", "name": "f",
+        "args": ["d", "alpha"], "globals": {"sin": ["numpy", "sin"], "abs": ["builtins", "abs"]}}
+
+
+@pytest.mark.parametrize("source, globals_, fragment", [
+    ("def f(d, alpha):\n    return d.__class__\n", {}, "Attribute is not allowed"),
+    ("def f(d, alpha):\n    return [d][0]\n", {}, "Subscript is not allowed"),
+    ("def f(d, alpha):\n    return (lambda: d)()\n", {}, "a call of something other than a global name"),
+    ("def f(d, alpha):\n    x = sin\n    return x(d)\n", {"sin": ["math", "sin"]}, "other than a global name"),
+    ("def f(d, alpha):\n    import os\n    return d\n", {}, "not assignments then a return"),
+    ("def f(d, alpha):\n    return 'rm -rf'\n", {}, "a str constant is not allowed"),
+    ("def f(d, alpha):\n    return __builtins__\n", {}, "the name '__builtins__' is not allowed"),
+    ("def f(d, alpha):\n    return open(d)\n", {}, "the name 'open' is not bound"),
+    ("def f(d, alpha):\n    return sin(d)\n", {"sin": ["builtins", "open"]}, "builtins.open is not a numeric"),
+    ("def f(d, alpha):\n    return sin(d)\n", {"sin": ["numpy", "save"]}, "numpy.save is not a numeric"),
+    ("def f(d, alpha):\n    return sin(d)\n", {"sin": ["os", "system"]}, "from module 'os'"),
+    ("def f(d, alpha):\n    return sin(d)\n", {"sin": ["numpy", "_globals"]}, "is not allowed"),
+    ("import os\ndef f(d, alpha):\n    return d\n", {}, "not one function definition"),
+    ("@sin\ndef f(d, alpha):\n    return d\n", {"sin": ["math", "sin"]}, "plain function f(d, alpha)"),
+    ("def f(d, alpha=open):\n    return d\n", {}, "plain function f(d, alpha)"),
+    ("def f(d, alpha):\n    return max(d, **alpha)\n", {"max": ["builtins", "max"]}, "** arguments"),
+    ("def f(d, alpha):\n    return [x for x in d]\n", {}, "ListComp is not allowed"),
+])
+def test_anything_but_plain_arithmetic_is_refused_even_when_signed(source, globals_, fragment):
+    cc.load_function(GOOD, "good")  # the shape itself is accepted
+    with pytest.raises(ValueError) as info:
+        cc.load_function({**GOOD, "source": source, "globals": globals_}, "bad")
+    assert fragment in str(info.value)

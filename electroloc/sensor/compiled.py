@@ -58,6 +58,7 @@ from __future__ import annotations
 
 import ast
 import builtins
+import functools
 import hashlib
 import hmac
 import importlib
@@ -92,13 +93,16 @@ NUMPY_FUNCTIONS = frozenset({"select", "where", "amin", "amax", "array", "asarra
 #: builtins a compiled function may call (the math printer writes abs, min and max).
 BUILTIN_FUNCTIONS = frozenset({"abs", "min", "max", "pow", "round", "float", "int", "complex", "bool"})
 
-#: Syntax a compiled function may contain (see :func:`check_source`): one plain function of
-#: assignments and a return over names, numbers, arithmetic, comparisons and calls.
-SYNTAX = (
-    ast.Module, ast.FunctionDef, ast.arguments, ast.arg, ast.Assign, ast.Return, ast.Name, ast.Load, ast.Store,
-    ast.Constant, ast.BinOp, ast.UnaryOp, ast.BoolOp, ast.Compare, ast.IfExp, ast.Call, ast.keyword, ast.List,
-    ast.Tuple, ast.operator, ast.unaryop, ast.boolop, ast.cmpop,
-)
+#: Syntax a compiled function's expressions may contain (see :func:`check_source`), each with the
+#: fields holding its sub-expressions (operators and contexts are plain markers): names, numbers,
+#: arithmetic, comparisons, conditional expressions, lists, tuples and calls.
+SYNTAX: dict[type, tuple[str, ...]] = {
+    ast.Name: (), ast.Constant: (), ast.BinOp: ("left", "right"), ast.UnaryOp: ("operand",),
+    ast.BoolOp: ("values",), ast.Compare: ("left", "comparators"), ast.IfExp: ("test", "body", "orelse"),
+    ast.Call: ("func", "args", "keywords"), ast.keyword: ("value",), ast.List: ("elts",), ast.Tuple: ("elts",),
+}
+#: Types a constant may have.
+CONSTANTS = frozenset({int, float, complex, bool, type(None)})
 
 #: Libraries whose version (not their source) goes into the key.
 VERSIONED = ("sympy", "mpmath", "numpy")
@@ -311,6 +315,7 @@ def function_record(fn: Callable) -> dict[str, Any] | None:
     return record
 
 
+@functools.lru_cache(maxsize=512)
 def _safe_global(module_name: str, attr: str) -> Any:
     """The object ``module.attr`` if a compiled function may use it (a pure numeric function or a number)."""
     if module_name not in NAMESPACE_MODULES:
@@ -361,7 +366,8 @@ def check_source(record: Mapping[str, Any]) -> ast.Module:
         raise ValueError("the source is not one function definition")
     fn = tree.body[0]
     a = fn.args
-    if fn.name != name or fn.decorator_list or fn.returns is not None or a.posonlyargs or a.vararg or a.kwonlyargs \
+    if fn.name != name or fn.decorator_list or fn.returns is not None or getattr(fn, "type_params", None) \
+            or a.posonlyargs or a.vararg or a.kwonlyargs \
             or a.kwarg or a.defaults or a.kw_defaults or [x.arg for x in a.args] != list(args) \
             or any(x.annotation is not None for x in a.args):
         raise ValueError(f"the source does not define a plain function {name}({', '.join(args)})")
@@ -370,30 +376,48 @@ def check_source(record: Mapping[str, Any]) -> ast.Module:
             or not all(isinstance(st, ast.Assign) for st in body[:-1]):
         raise ValueError("the function's body is not assignments then a return")
     local = set(args)
-    for st in body[:-1]:
-        assert isinstance(st, ast.Assign)
-        if len(st.targets) != 1 or not isinstance(st.targets[0], ast.Name):
-            raise ValueError(f"line {st.lineno}: an assignment to something other than one name")
-        local.add(st.targets[0].id)
-    for node in ast.walk(fn):
-        if not isinstance(node, SYNTAX):
-            raise ValueError(f"line {getattr(node, 'lineno', '?')}: {type(node).__name__} is not allowed")
-        if isinstance(node, ast.Constant) and type(node.value) not in (int, float, complex, bool, type(None)):
-            raise ValueError(f"line {node.lineno}: a {type(node.value).__name__} constant is not allowed")
-        if isinstance(node, ast.Name):
-            if node.id.startswith("_"):
-                raise ValueError(f"line {node.lineno}: the name {node.id!r} is not allowed")
-            if node.id not in local:
-                if node.id not in globals_:
-                    raise ValueError(f"line {node.lineno}: the name {node.id!r} is not bound")
-                where = globals_[node.id]
-                if not isinstance(where, (list, tuple)) or len(where) != 2:
-                    raise ValueError(f"global {node.id!r}: not a [module, attribute] pair")
+    stack: list[Any] = []
+    for st in body:
+        if isinstance(st, ast.Assign):
+            if len(st.targets) != 1 or type(st.targets[0]) is not ast.Name:
+                raise ValueError(f"line {st.lineno}: an assignment to something other than one name")
+            stack.append(st.targets[0])
+            local.add(st.targets[0].id)
+        stack.append(st.value)  # type: ignore[attr-defined]  # an Assign or the Return (checked above)
+    checked: set[str] = set()
+    while stack:  # a walk of the expressions only: this runs for every function of every entry loaded
+        node = stack.pop()
+        kind = type(node)
+        fields = SYNTAX.get(kind)
+        if fields is None:
+            raise ValueError(f"line {getattr(node, 'lineno', '?')}: {kind.__name__} is not allowed")
+        if kind is ast.Name:
+            ident = node.id
+            if ident.startswith("_"):
+                raise ValueError(f"line {node.lineno}: the name {ident!r} is not allowed")
+            if ident not in local and ident not in checked:
+                where = globals_.get(ident)
+                if where is None:
+                    raise ValueError(f"line {node.lineno}: the name {ident!r} is not bound")
+                if not isinstance(where, (list, tuple)) or len(where) != 2 \
+                        or not all(isinstance(w, str) for w in where):
+                    raise ValueError(f"global {ident!r}: not a [module, attribute] pair")
                 _safe_global(*where)
-        if isinstance(node, ast.Call) and not (isinstance(node.func, ast.Name) and node.func.id not in local):
-            raise ValueError(f"line {node.lineno}: a call of something other than a global name")
-        if isinstance(node, ast.keyword) and node.arg is None:
+                checked.add(ident)
+        elif kind is ast.Constant:
+            if type(node.value) not in CONSTANTS:
+                raise ValueError(f"line {node.lineno}: a {type(node.value).__name__} constant is not allowed")
+        elif kind is ast.Call:
+            if type(node.func) is not ast.Name or node.func.id in local:
+                raise ValueError(f"line {node.lineno}: a call of something other than a global name")
+        elif kind is ast.keyword and node.arg is None:
             raise ValueError(f"line {node.value.lineno}: ** arguments are not allowed")
+        for field in fields:
+            value = getattr(node, field)
+            if type(value) is list:
+                stack.extend(value)
+            else:
+                stack.append(value)
     return tree
 
 
