@@ -186,6 +186,17 @@ def test_entries_written_under_another_users_key_are_rebuilt_not_trusted(tmp_pat
     assert (tmp_path / "alice" / "cache-key").read_bytes() != (tmp_path / "bob" / "cache-key").read_bytes()
 
 
+def test_an_oversized_entry_is_not_read(tmp_path, monkeypatch):
+    monkeypatch.setenv("ELECTROLOC_CACHE_DIR", str(tmp_path / "cache"))
+    monkeypatch.setenv("ELECTROLOC_CACHE_KEY_FILE", str(tmp_path / "config" / "cache-key"))
+    key = {"sensor": "two-spheres", "any": "key"}
+    assert cc.store_entry("two-spheres", key, {"functions": {}, "free": {}, "srepr": ""}) is not None
+    assert cc.load_entry("two-spheres", key) is not None
+    monkeypatch.setattr(cc, "MAX_ENTRY_BYTES", 64)
+    with pytest.warns(CacheWarning, match="larger than"):
+        assert cc.load_entry("two-spheres", key) is None
+
+
 # ------------------------------------------------------------------ the key
 def test_the_key_is_made_once_private_and_outside_the_cache(tmp_path, monkeypatch):
     monkeypatch.delenv("ELECTROLOC_CACHE_KEY_FILE", raising=False)

@@ -120,6 +120,9 @@ OWN_MODULES = ("electroloc.sensor.symbolic", "electroloc.sensor.parameters", "el
 #: A walk reaching more modules than this gives up (the model is then not cached).
 MAX_MODULES = 200
 
+#: An entry file larger than this is not read (the shipped models' entries are about 5 kB).
+MAX_ENTRY_BYTES = 16 * 2**20
+
 _VERSIONS: dict[str, str] | None = None
 _WARNED_UNWRITABLE = False
 
@@ -497,7 +500,11 @@ def load_entry(sensor: str, key: Mapping[str, Any]) -> dict[str, Any] | None:
         _warn_unwritable(exc, path.parent)
         return None
     try:
-        stored = json.loads(path.read_text(encoding="utf-8"))
+        with open(path, "rb") as fh:
+            raw = fh.read(MAX_ENTRY_BYTES + 1)
+        if len(raw) > MAX_ENTRY_BYTES:
+            raise ValueError(f"it is larger than {MAX_ENTRY_BYTES // 2**20} MB")
+        stored = json.loads(raw.decode("utf-8"))
         expected = json.loads(json.dumps(key))
         if not isinstance(stored, dict) or stored.get("key") != expected:
             raise ValueError("its key does not match")
