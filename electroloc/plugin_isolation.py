@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import contextlib
 import hashlib
+import hmac
 import io
 import json
 import os
@@ -48,7 +49,7 @@ ENV_TIMEOUT = "ELECTROLOC_PLUGIN_TIMEOUT"
 DEFAULT_TIMEOUT = 20.0  # s per stage of a probe
 #: A child that has not started its first plugin by then is broken itself (its own imports), not a plugin.
 STARTUP_TIMEOUT = 120.0  # s
-CACHE_FORMAT = 1
+CACHE_FORMAT = 2  # 2: every entry carries an HMAC under the user's cache key
 CACHE_FILE = "plugins.json"
 MAX_CACHE_BYTES = 1 << 20
 MAX_CACHE_ENTRIES = 256
@@ -360,8 +361,28 @@ def _cache_file() -> Path:
     return cache_dir() / CACHE_FILE
 
 
+def _secret() -> bytes | None:
+    """The user's cache key, or ``None`` when it cannot be had (the probe cache is then not used)."""
+    from .errors import CacheError
+    from .sensor.cache import cache_secret
+
+    try:
+        return cache_secret()
+    except CacheError:
+        return None  # the table cache reports the key's problem where it is needed; listing plugins goes on
+
+
+def _entry_mac(secret: bytes, key: str, answer: Mapping[str, Any]) -> str:
+    from .sensor.cache import mac
+
+    return mac(secret, "plugin probe", {"entry": key}, [json.dumps(answer, sort_keys=True).encode("utf-8")])
+
+
 def _read_entries() -> dict[str, dict[str, Any]]:
-    """The cache's entries that pass validation (a missing, odd or oversized file is an empty cache)."""
+    """The cache's entries that pass validation and carry this user's MAC (anything else is not there)."""
+    secret = _secret()
+    if secret is None:
+        return {}
     try:
         fd = os.open(_cache_file(), os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_NOFOLLOW", 0))
     except OSError:
@@ -385,8 +406,11 @@ def _read_entries() -> dict[str, dict[str, Any]]:
         return {}
     out = {}
     for key, entry in doc["entries"].items():
-        answer = valid_result(entry)
-        if isinstance(key, str) and len(key) == 64 and all(c in "0123456789abcdef" for c in key) and answer:
+        if not isinstance(entry, dict) or set(entry) != {"answer", "mac"} or not isinstance(entry["mac"], str):
+            continue
+        answer = valid_result(entry["answer"])
+        if (isinstance(key, str) and len(key) == 64 and all(c in "0123456789abcdef" for c in key) and answer
+                and hmac.compare_digest(entry["mac"], _entry_mac(secret, key, entry["answer"]))):
             out[key] = answer
     return out
 
@@ -398,11 +422,15 @@ def cached(key: str) -> dict[str, Any] | None:
 
 def store(answers: Mapping[str, dict[str, Any]]) -> None:
     """Add answers to the cache (newest last, at most 256 kept); a cache that cannot be written is skipped."""
+    secret = _secret()
+    if secret is None:
+        return
     entries = _read_entries()
     for key, answer in answers.items():
         entries.pop(key, None)
         entries[key] = answer
-    kept = dict(list(entries.items())[-MAX_CACHE_ENTRIES:])
+    kept = {key: {"answer": answer, "mac": _entry_mac(secret, key, answer)}
+            for key, answer in list(entries.items())[-MAX_CACHE_ENTRIES:]}
     path = _cache_file()
     try:
         path.parent.mkdir(parents=True, exist_ok=True, mode=0o700)

@@ -333,12 +333,20 @@ def test_a_probe_answer_is_cached_and_reused_and_the_cache_is_checked_on_read(in
     assert cache.stat().st_mode & 0o777 == 0o600  # rewritten as the user's own
     calls.pop()
     # An edited answer with the wrong types is not used: the plugin is probed again.
-    doc["entries"][key]["channels"] = "I; rm -rf"
+    doc["entries"][key]["answer"]["channels"] = "I; rm -rf"
     cache.write_text(json.dumps(doc))
     plugins.refresh()
     plugins.describe_plugins(SENSOR_GROUP)
     assert calls == [1, 1]
-    for junk in (b"\x00" * 10, b"[]", b'{"format": 1, "entries": []}', b"{" * 100000):
+    calls.pop()
+    # ...nor one of the right types whose MAC under the user's key does not match (a hanging plugin
+    # marked 'loaded' would skip the probe).
+    doc["entries"][key]["answer"] = {**answer, "description": "forged"}
+    cache.write_text(json.dumps(doc))
+    plugins.refresh()
+    ((info, about),) = [(i, a) for i, a in plugins.describe_plugins(SENSOR_GROUP) if i.name == "prints"]
+    assert about["description"] == "a test model" and calls == [1, 1]
+    for junk in (b"\x00" * 10, b"[]", b'{"format": 2, "entries": []}', b"{" * 100000):
         cache.write_bytes(junk)
         plugins.refresh()
         assert plugins.load_sensor("prints").channels == ("I",)
