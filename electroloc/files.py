@@ -55,7 +55,8 @@ _TAR_MAGIC_OFFSET = 257
 _BLOCK = 1 << 24
 
 
-def _kind(mode: int) -> str:
+def file_kind(mode: int) -> str:
+    """What a file of ``mode`` (``os.stat``'s ``st_mode``) is, in words: ``a named pipe (FIFO)``, ``a folder``..."""
     if stat.S_ISDIR(mode):
         return "a folder"
     if stat.S_ISFIFO(mode):
@@ -75,11 +76,11 @@ def not_regular(path: str | Path) -> str | None:
         mode = os.stat(path).st_mode
     except (OSError, ValueError):
         return None
-    return None if stat.S_ISREG(mode) else _kind(mode)
+    return None if stat.S_ISREG(mode) else file_kind(mode)
 
 
 def _not_regular(file: str, what: str, mode: int, error: Refusal) -> ElectrolocError:
-    return error(file, None, f"is {_kind(mode)}, not a regular file; the {what} must be a regular file")
+    return error(file, None, f"is {file_kind(mode)}, not a regular file; the {what} must be a regular file")
 
 
 def _size_text(n: int) -> str:

@@ -322,6 +322,7 @@ def check_base_file(spec: SweepSpec) -> None:
 
 
 def _check_regular(path: str, what: str, sweep_file: str) -> None:
+    from ..files import file_kind
     from ..scenario.yamlio import MAX_BYTES
 
     def refuse(reason: str) -> ScenarioError:
@@ -335,10 +336,8 @@ def _check_regular(path: str, what: str, sweep_file: str) -> None:
         raise refuse(f"{what} not found") from None
     except (OSError, ValueError) as exc:
         raise refuse(f"cannot read: {getattr(exc, 'strerror', None) or exc}") from None
-    if stat.S_ISDIR(info.st_mode):
-        raise refuse(f"is a folder, not a {what}")
     if not stat.S_ISREG(info.st_mode):
-        raise refuse(f"is not a regular file (a pipe or a device?); a {what} must be one")
+        raise refuse(f"is {file_kind(info.st_mode)}, not a regular file; the {what} must be a regular file")
     if info.st_size > MAX_BYTES:
         raise refuse(f"the {what} is {info.st_size / 2**20:.1f} MiB, larger than {MAX_BYTES // 2**20} MiB")
 
