@@ -190,6 +190,32 @@ def _sized(plan) -> None:
         _progress(f"note: {line}")
 
 
+def _read_pinned_log(log: Path, reader):
+    """``reader``'s Log of the bytes of LOG that the record stores: read once, hashed, and parsed from that file.
+
+    A log swapped or rewritten while it is read is refused (one line),
+    never recorded as a file the run did not use.
+    """
+    import dataclasses
+
+    from .provenance import InputFile, pinned
+
+    claim = click.get_current_context().meta.get(_CLAIM)
+    item = InputFile(log, "log", "log")
+    with pinned(item) as pin:
+        if pin is None:  # not a regular file, or too large: the reader says so in its own words
+            recorded = reader(log)
+        else:
+            recorded = dataclasses.replace(pin.read(reader), path=str(log))
+    if pin is None:  # the reader accepted what could not be pinned: a file that changed meanwhile
+        from .errors import OutputError
+
+        raise OutputError(f"{log}: changed while electroloc read it; run again when it is complete")
+    if claim is not None:
+        claim.add_snapshot(pin.snapshot)
+    return recorded
+
+
 def load_scenarios(paths):
     """Load and validate every scenario before any work starts (so bad input writes nothing)."""
     from .errors import ScenarioError
@@ -522,7 +548,7 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     from .resources import estimate_log
 
     _sized(estimate_log(log))
-    recorded = read_log(log, sensor, model.channels, free, model.detection)
+    recorded = _read_pinned_log(log, lambda path: read_log(path, sensor, model.channels, free, model.detection))
     _progress(f"read {log}: {describe(recorded)}")
     from .resources import estimate_estimate
 
@@ -574,7 +600,7 @@ def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: 
     from .resources import estimate_log
 
     _sized(estimate_log(log))
-    recorded = read_log(log, sensor, model.channels)
+    recorded = _read_pinned_log(log, lambda path: read_log(path, sensor, model.channels))
     result = run(recorded, cfg, sensor, quantities)
     for row in result.to_frame().itertuples(index=False):
         _progress(f"  {row.quantity}{f'[{row.channel}]' if row.channel else ''} = {row.value:.6g} "
@@ -753,18 +779,35 @@ def rerun(ctx: click.Context, folder: Path, out: Path, force: bool) -> None:
     """
     import tempfile
 
-    from .provenance import prepare_rerun, rerun_context
+    from .provenance import read_rerun, rerun_context, write_rerun_inputs
 
+    plan = read_rerun(folder)  # the whole record is checked; nothing is written before it passes
+    record = folder / "run.json"
+    command = main.get_command(ctx, plan.command)
+    if command is None or plan.command == ctx.info_name:
+        raise ElectrolocError(f"{folder}: run.json records the command '{plan.command}', "
+                              "which this electroloc cannot re-run")
+    filled = plan.slots()
+    for param in command.params:
+        if not isinstance(param.type, click.Path) or param.name == "out":
+            continue
+        value = plan.params.get(param.name)
+        for index, item in enumerate(value) if isinstance(value, list) else [(None, value)]:
+            if item is not None and (param.name, index) not in filled:
+                raise ElectrolocError(f"{record}: params.{param.name}: names {shown(item)}, a file of which the "
+                                      "record stores no copy; a re-run reads only the stored copies")
+    if plan.command == "sweep" and plan.params.get("scheduler") is not None:
+        # A record does not choose which machine this one talks to (a Dask scheduler sends pickles).
+        plan.notes.append(f"the sweep ran on the Dask scheduler {shown(plan.params['scheduler'])}; the re-run "
+                          "runs here instead, with the recorded --workers (a cluster: `electroloc sweep --scheduler`)")
+        plan.params["scheduler"] = None
+    _replayed(ctx, command, {**plan.params, "out": str(out), "force": force}, folder)  # refuse before writing
+    for note in plan.notes:
+        _progress(f"note: {note}")
+    _progress(f"re-running electroloc {plan.command} as recorded in {record}")
+    ctx.meta[_RERUN_COMMAND] = plan.command
     with tempfile.TemporaryDirectory(prefix="electroloc-rerun-") as scratch:
-        plan = prepare_rerun(folder, scratch)
-        command = main.get_command(ctx, plan.command)
-        if command is None or plan.command == ctx.info_name:
-            raise ElectrolocError(f"{folder}: run.json records the command '{plan.command}', "
-                                  "which this electroloc cannot re-run")
-        for note in plan.notes:
-            _progress(f"note: {note}")
-        _progress(f"re-running electroloc {plan.command} as recorded in {folder / 'run.json'}")
-        ctx.meta[_RERUN_COMMAND] = plan.command
+        write_rerun_inputs(plan, scratch)
         kwargs = _replayed(ctx, command, {**plan.params, "out": str(out), "force": force}, folder)
         with rerun_context(plan):
             ctx.invoke(command, **kwargs)

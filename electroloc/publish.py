@@ -41,6 +41,7 @@ import os
 import re
 import shutil
 import signal
+import stat
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -421,6 +422,22 @@ class OutputClaim:
         self.snapshots = snapshots([*self.snapshots, *inputs])
         self.check_inputs()
 
+    def add_snapshot(self, snap: Any) -> None:
+        """Record an input already read (an :class:`~electroloc.provenance.Snapshot`), in place of its guarded entry.
+
+        The bytes the run used are recorded, not the file's content when
+        the results are published.
+
+        Raises
+        ------
+        OutputError
+        """
+        from .provenance import snapshots
+
+        self.pending = [i for i in self.pending if os.fspath(i.path) != os.fspath(snap.input.path)]
+        self.snapshots = snapshots([*self.snapshots, snap])
+        self.check_inputs()
+
     def check_inputs(self) -> None:
         """Refuse to go on if ``OUT`` holds an input of this run (replacing ``OUT`` would delete it).
 
@@ -472,6 +489,7 @@ class OutputClaim:
         out, target = self.out, self.target
         try:
             stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+            made = os.lstat(stage)
             os.chmod(stage, 0o755)
             (stage / MARKER).write_text("written by electroloc; `--force` may replace this folder\n", encoding="utf-8")
         except OSError as exc:
@@ -485,6 +503,7 @@ class OutputClaim:
             self.check_inputs()
             check_out_dir(out, self.force)  # again: someone may have put files into OUT during the run
             _pause("staged")
+            self._check_stage(stage, made)
         except OSError as exc:  # (OutputError is not an OSError: it passes to the clause below)
             _discard(stage)
             raise OutputError(f"{out}: cannot write the results: {exc.strerror or exc}; {self.state()}") from None
@@ -492,6 +511,28 @@ class OutputClaim:
             _discard(stage)
             raise
         self._publish(stage)
+
+    def _check_stage(self, stage: Path, made: os.stat_result) -> None:
+        """Refuse to publish a staging folder that is not the one made for this run, whole.
+
+        A staging folder deleted while the results were written can come
+        back empty: a writer that makes its subfolder makes the missing
+        parents too. The folder must still be the same one (device and
+        inode) and hold the marker written first.
+
+        Raises
+        ------
+        OutputError
+        """
+        try:
+            now = os.lstat(stage)
+            same = (stat.S_ISDIR(now.st_mode) and (now.st_dev, now.st_ino) == (made.st_dev, made.st_ino)
+                    and os.path.isfile(stage / MARKER))
+        except OSError:
+            same = False
+        if not same:
+            raise OutputError(f"{self.out}: the staging folder {stage.name} was removed or replaced while the "
+                              f"results were written, so some would be missing; {self.state()}")
 
     def _publish(self, stage: Path) -> None:
         with shielded() as caught:
