@@ -181,6 +181,15 @@ def _read_fd(fd: int, st: os.stat_result) -> bytes:
     return b"".join(chunks)
 
 
+def _hash_fd(fd: int) -> str:
+    """The SHA-256 of the whole content of the file open as ``fd``, read from its start."""
+    digest = hashlib.sha256()
+    os.lseek(fd, 0, os.SEEK_SET)
+    while chunk := os.read(fd, 1 << 24):
+        digest.update(chunk)
+    return digest.hexdigest()
+
+
 def read_regular(path: str | Path, limit: int) -> tuple[bytes, tuple[int, ...]]:
     """The content of a regular file of at most ``limit`` bytes, read once, and its :func:`_identity`.
 
@@ -275,9 +284,11 @@ def pinned(item: InputFile | str | Path, limit: int = MAX_INPUT_BYTES) -> Iterat
     the bytes were hashed from (``/proc/self/fd``), with the file's own
     name: a reader that opens it several times opens that same file each
     time, whatever the original path names meanwhile. When the block ends
-    the file is checked unchanged (device, inode, size, modification and
-    change times); where ``/proc`` is missing, the reader gets the original
-    path and that check is what guards it.
+    that file is checked unchanged: its size and modification time, and,
+    if its change time moved (a rename or removal moves it too), its
+    content's SHA-256. Where ``/proc`` is missing, the reader gets the
+    original path, and the block's end checks that it still names the same
+    file (device, inode, size, modification and change times).
 
     Yields None (and checks nothing) when the file cannot be opened, is not
     a regular file or is larger than ``limit``: the reader's own checks
@@ -313,7 +324,11 @@ def pinned(item: InputFile | str | Path, limit: int = MAX_INPUT_BYTES) -> Iterat
                 path = link
         yield Pinned(path, snap)
         if path != original:  # read through the descriptor: only an in-place rewrite can have changed it
-            changed = _identity(os.fstat(fd)) != _identity(st)
+            now = os.fstat(fd)
+            changed = _identity(now)[2:4] != _identity(st)[2:4]  # size, modification time
+            if not changed and now.st_ctime_ns != st.st_ctime_ns:
+                # Renaming or removing the file moves its change time too: then its content tells.
+                changed = _hash_fd(fd) != snap.sha256
         else:
             changed = _identity(os.stat(resolved)) != _identity(st) or original.resolve() != resolved
         if changed:
@@ -976,15 +991,12 @@ def _compare_original(original: Path, sha256: str) -> list[str]:
         return [f"{original} cannot be read ({exc.strerror or exc}); re-running from the copy stored in run.json"]
     except ValueError as exc:
         return [f"{original} {exc}; re-running from the copy stored in run.json"]
-    digest = hashlib.sha256()
     try:
-        while chunk := os.read(fd, 1 << 24):
-            digest.update(chunk)
+        now = _hash_fd(fd)
     except OSError as exc:
         return [f"{original} cannot be read ({exc.strerror or exc}); re-running from the copy stored in run.json"]
     finally:
         os.close(fd)
-    now = digest.hexdigest()
     if now != sha256:
         return [f"{original} changed since the recorded run (sha256 {sha256[:12]}... then, "
                 f"{now[:12]}... now); re-running from the copy stored in run.json"]
