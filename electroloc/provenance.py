@@ -8,12 +8,20 @@ the versions of Python, electroloc, its libraries and every installed
 plugin distribution (both entry-point groups). Other commands add fields of
 their own through the ``extra`` mapping of :func:`run_record`.
 
-:func:`prepare_rerun` turns a record back into a command: it writes the
-stored copies of the inputs into a scratch folder, so that a re-run does not
-depend on the original files (it says when they changed or are gone), and
-returns the command's options with the copies in place of the originals.
-While :func:`rerun_context` is active, the record of the new run names the
-original paths, not the scratch copies.
+:func:`prepare_rerun` turns a record back into a command. A record is a
+file anyone may have written, so :func:`read_rerun` first checks it whole
+(the file's kind and size, its JSON, every field's type, the command, each
+stored input's path, place and SHA-256) and writes nothing;
+:func:`write_rerun_inputs` then writes the stored copies below a new
+scratch folder, at names electroloc chooses (never at a recorded path), so
+that a re-run does not depend on the original files (it says when they
+changed or are gone), and puts the copies in place of the originals in the
+command's options. While :func:`rerun_context` is active, the record of the
+new run names the original paths, not the scratch copies.
+
+Every input is read once, through one descriptor, and only if it is a
+regular file of bounded size (:func:`snapshot`); :func:`pinned` lets a
+reader parse exactly the bytes that are recorded.
 """
 
 from __future__ import annotations
@@ -181,13 +189,19 @@ def _read_fd(fd: int, st: os.stat_result) -> bytes:
     return b"".join(chunks)
 
 
-def _hash_fd(fd: int) -> str:
-    """The SHA-256 of the whole content of the file open as ``fd``, read from its start."""
+def _hash_fd(fd: int, size: int) -> str | None:
+    """The SHA-256 of the content of the file open as ``fd``, read from its start; None unless it holds ``size`` bytes.
+
+    At most ``size + 1`` bytes are read, so a file that grows (or a
+    pseudo-file that reports size 0 and never ends) is bounded.
+    """
     digest = hashlib.sha256()
     os.lseek(fd, 0, os.SEEK_SET)
-    while chunk := os.read(fd, 1 << 24):
+    total = 0
+    while total <= size and (chunk := os.read(fd, min(1 << 24, size + 1 - total))):
         digest.update(chunk)
-    return digest.hexdigest()
+        total += len(chunk)
+    return digest.hexdigest() if total == size else None
 
 
 def read_regular(path: str | Path, limit: int) -> tuple[bytes, tuple[int, ...]]:
@@ -328,7 +342,7 @@ def pinned(item: InputFile | str | Path, limit: int = MAX_INPUT_BYTES) -> Iterat
             changed = _identity(now)[2:4] != _identity(st)[2:4]  # size, modification time
             if not changed and now.st_ctime_ns != st.st_ctime_ns:
                 # Renaming or removing the file moves its change time too: then its content tells.
-                changed = _hash_fd(fd) != snap.sha256
+                changed = _hash_fd(fd, st.st_size) != snap.sha256
         else:
             changed = _identity(os.stat(resolved)) != _identity(st) or original.resolve() != resolved
         if changed:
@@ -992,11 +1006,13 @@ def _compare_original(original: Path, sha256: str) -> list[str]:
     except ValueError as exc:
         return [f"{original} {exc}; re-running from the copy stored in run.json"]
     try:
-        now = _hash_fd(fd)
+        now = _hash_fd(fd, st.st_size)
     except OSError as exc:
         return [f"{original} cannot be read ({exc.strerror or exc}); re-running from the copy stored in run.json"]
     finally:
         os.close(fd)
+    if now is None:
+        return [f"{original} changed while electroloc read it; re-running from the copy stored in run.json"]
     if now != sha256:
         return [f"{original} changed since the recorded run (sha256 {sha256[:12]}... then, "
                 f"{now[:12]}... now); re-running from the copy stored in run.json"]

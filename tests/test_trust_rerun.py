@@ -453,3 +453,34 @@ def test_an_error_in_a_pinned_log_names_the_log_as_given(tmp_path, two_logs):
     res = _run("estimate", log, "--config", cfg, "--out", tmp_path / "out")
     assert res.exit_code == 2
     assert res.stderr.strip().startswith(f"electroloc: error: {log}: line 4, column t: is not a number"), res.output
+
+
+def test_a_recorded_scheduler_is_not_contacted(tmp_path, monkeypatch):
+    """A record of a sweep names the Dask scheduler it ran on: a re-run that connected to it would take
+    pickles from an address the record chose. It runs here instead, and says so."""
+    base = yaml.safe_load((SCENARIOS / "diagonal.yaml").read_text())
+    base.pop("paper_reference", None)
+    base_text = yaml.safe_dump(base).encode()
+    sweep_text = yaml.safe_dump({"name": "t", "scenario": "base.yaml", "runs": 2, "figures": [],
+                                 "axes": [{"key": "spacing", "values": [0.8, 1.0]}]}).encode()
+    sweep_file, base_file = tmp_path / "in" / "sweep.yaml", tmp_path / "in" / "base.yaml"
+    params = {"sweep_file": str(sweep_file), "out": "x", "workers": None, "scheduler": "tcp://198.51.100.7:8786",
+              "force": False, "figure_format": "png"}
+    folder = _record(tmp_path / "rec", [_entry(str(sweep_file), sweep_text, role="sweep", param="sweep_file",
+                                               index=None),
+                                        _entry(str(base_file), base_text, param=..., index=...)],
+                     command="sweep", params=params)
+    import electroloc.sweep
+
+    engines = []
+
+    def no_engine(workers=None, scheduler=None):
+        engines.append((workers, scheduler))
+        raise electroloc.errors.ElectrolocError("test: stopped before any work")
+
+    monkeypatch.setattr(electroloc.sweep, "make_engine", no_engine)
+    res = _run("rerun", folder, "--out", tmp_path / "new")
+    assert engines == [(None, None)], res.output
+    assert ("note: the sweep ran on the Dask scheduler 'tcp://198.51.100.7:8786'; the re-run runs here instead, "
+            "with the recorded --workers (a cluster: `electroloc sweep --scheduler`)") in res.stderr
+    assert res.exit_code == 2 and res.stderr.strip().endswith("test: stopped before any work")
