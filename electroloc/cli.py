@@ -814,23 +814,53 @@ def rerun(ctx: click.Context, folder: Path, out: Path, force: bool) -> None:
 
 
 def _replayed(ctx: click.Context, command: click.Command, recorded: dict, folder: Path) -> dict:
-    """The recorded options as ``command``'s callback takes them (types converted, option callbacks run)."""
+    """The recorded options as ``command``'s callback takes them (types converted, option callbacks run).
+
+    A value of the wrong shape (a list for a single value, a mapping, a
+    number for a flag) is refused in one line, as a value click refuses is.
+    """
+    import re
+
     known = {p.name: p for p in command.params}
     unknown = sorted(set(recorded) - set(known))
     if unknown:
-        raise ElectrolocError(f"{folder}: run.json records option(s) {', '.join(unknown)} that "
+        names = [n if re.fullmatch(r"[A-Za-z0-9_]{1,40}", n) else shown(n) for n in unknown[:5]]
+        raise ElectrolocError(f"{folder}: run.json records option(s) {', '.join(names)} that "
                               f"'electroloc {command.name}' of this version does not have")
+    for name, param in known.items():
+        if param.required and recorded.get(name) in (None, [], ""):
+            raise ElectrolocError(f"{folder}: run.json: option '{name}' is required, and the record gives it no "
+                                  "value")
     kwargs = {}
     for name, value in recorded.items():
         param = known[name]
+        if not _recorded_shape(param, value):
+            raise ElectrolocError(f"{folder}: run.json: option '{name}': {shown(value)} is not a value it takes")
         try:
             value = param.type_cast_value(ctx, value)
             if param.callback is not None:
                 value = param.callback(ctx, param, value)
         except click.BadParameter as exc:
             raise ElectrolocError(f"{folder}: run.json: option '{name}': {exc.format_message()}") from None
+        except (TypeError, ValueError, AttributeError, OverflowError):
+            raise ElectrolocError(f"{folder}: run.json: option '{name}': {shown(value)} is not a value it takes") \
+                from None
         kwargs[name] = value
     return kwargs
+
+
+def _recorded_shape(param: click.Parameter, value) -> bool:
+    """Whether a value read from run.json has the shape ``param`` takes: a list of plain values or one."""
+    plain = (str, int, float, bool)
+    if value is None:
+        return True
+    if param.multiple or param.nargs != 1:
+        return isinstance(value, list) and all(isinstance(v, plain) for v in value)
+    if isinstance(param, click.Option) and param.is_flag:
+        return isinstance(value, bool)
+    if isinstance(param.type, click.Path):
+        return isinstance(value, str)
+    return isinstance(value, plain)
 
 
 #: Thread-count variables of the BLAS libraries numpy and scipy are built with.

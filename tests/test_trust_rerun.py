@@ -484,3 +484,25 @@ def test_a_recorded_scheduler_is_not_contacted(tmp_path, monkeypatch):
     assert ("note: the sweep ran on the Dask scheduler 'tcp://198.51.100.7:8786'; the re-run runs here instead, "
             "with the recorded --workers (a cluster: `electroloc sweep --scheduler`)") in res.stderr
     assert res.exit_code == 2 and res.stderr.strip().endswith("test: stopped before any work")
+
+
+@pytest.mark.parametrize("command, name, value, message", [
+    ("simulate", "no_figures", 1.5, "option 'no_figures': 1.5 is not a value it takes"),
+    ("simulate", "figure_format", {"a": 1}, "option 'figure_format': a dict of 1 item(s) is not a value it takes"),
+    ("observability", "order", [], "option 'order': a list of 0 item(s) is not a value it takes"),
+    ("observe", "runs", {}, "option 'runs': a dict of 0 item(s) is not a value it takes"),
+    ("simulate", "scenarios", [], "option 'scenarios' is required, and the record gives it no value"),
+])
+def test_an_option_of_the_wrong_shape_is_one_line_and_writes_nothing(tmp_path, kept, command, name, value,
+                                                                     message):
+    """Before, a mapping for an integer option (TypeError), a number for a flag (AttributeError) or no
+    scenario at all (ZeroDivisionError in the figure) gave a traceback."""
+    scenario = str(tmp_path / "in" / "s.yaml")
+    params = {"scenarios": [scenario], "out": "x", "force": False}
+    params[name] = value
+    entries = [_entry(scenario, SCENARIO.encode())] if params["scenarios"] else []
+    folder = _record(tmp_path / "rec", entries, command=command, params=params)
+    res = _run("rerun", folder, "--out", tmp_path / "new")
+    assert res.exit_code == 2, res.output
+    assert res.stderr.strip() == f"electroloc: error: {folder}: run.json: {message}"
+    assert _KeptScratch.made == []
