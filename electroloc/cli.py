@@ -198,11 +198,12 @@ def _read_pinned_log(log: Path, reader):
     """
     import dataclasses
 
+    from .logs import MAX_LOG_BYTES
     from .provenance import InputFile, pinned
 
     claim = click.get_current_context().meta.get(_CLAIM)
     item = InputFile(log, "log", "log")
-    with pinned(item) as pin:
+    with pinned(item, MAX_LOG_BYTES) as pin:
         if pin is None:  # not a regular file, or too large: the reader says so in its own words
             recorded = reader(log)
         else:

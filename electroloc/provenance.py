@@ -221,30 +221,48 @@ def read_regular(path: str | Path, limit: int) -> tuple[bytes, tuple[int, ...]]:
         os.close(fd)
 
 
-def snapshot(item: InputFile | str | Path) -> Snapshot:
+def snapshot(item: InputFile | str | Path, expect: tuple[int, ...] | None = None) -> Snapshot:
     """Read an input file once and hash it.
 
     Only a regular file of at most :data:`MAX_INPUT_BYTES` is read (a FIFO
     or a device is refused, never waited on), through one descriptor.
 
+    Parameters
+    ----------
+    expect : tuple, optional
+        The file's :func:`identity` when the run first looked at it (before
+        reading it); the snapshot is refused if the file is no longer that
+        one, unchanged (the run may have read another content).
+
     Raises
     ------
     OutputError
         The file cannot be read, is not a regular file, is too large or
-        changed while it was read; or, during a re-run, it lies outside the
-        stored copies and differs from the recorded one (a scenario that
-        names its inputs file by an absolute path).
+        changed while it was read or since ``expect``; or, during a re-run,
+        it lies outside the stored copies and differs from the recorded one
+        (a scenario that names its inputs file by an absolute path).
     """
     item = item if isinstance(item, InputFile) else InputFile(item)
     path = Path(item.path)
     try:
         resolved = path.resolve()
-        data, _ = read_regular(resolved, MAX_INPUT_BYTES)
+        data, now = read_regular(resolved, MAX_INPUT_BYTES)
     except OSError as exc:
         raise OutputError(f"{path}: cannot read this input to record it: {exc.strerror or exc}") from None
     except ValueError as exc:
         raise OutputError(f"{path}: cannot read this input to record it: it {exc}") from None
+    if expect is not None and now != expect:
+        raise OutputError(f"{path}: changed while electroloc ran (it was replaced or rewritten after the run first "
+                          "looked at it), so the record might not hold what the run read: run again")
     return _checked(Snapshot(item, resolved, data, sha256_bytes(data)))
+
+
+def identity(path: str | Path) -> tuple[int, ...] | None:
+    """What changes whenever the file ``path`` names changes (see :func:`_identity`); None if it cannot be seen."""
+    try:
+        return _identity(os.stat(path))
+    except (OSError, ValueError):
+        return None
 
 
 def _checked(snap: Snapshot) -> Snapshot:
@@ -331,11 +349,14 @@ def pinned(item: InputFile | str | Path, limit: int = MAX_INPUT_BYTES) -> Iterat
         path = original
         proc = f"/proc/self/fd/{fd}"
         if os.path.exists(proc):
-            private = tempfile.mkdtemp(prefix="electroloc-read-")
-            link = Path(private) / (resolved.name or "input")
-            os.symlink(proc, link)
-            if _identity(os.stat(link)) == _identity(st):
-                path = link
+            try:
+                private = tempfile.mkdtemp(prefix="electroloc-read-")
+                link = Path(private) / (resolved.name or "input")
+                os.symlink(proc, link)
+                if _identity(os.stat(link)) == _identity(st):
+                    path = link
+            except OSError:  # no private folder to be had: the original path, checked at the end
+                pass
         yield Pinned(path, snap)
         if path != original:  # read through the descriptor: only an in-place rewrite can have changed it
             now = os.fstat(fd)
@@ -354,9 +375,15 @@ def pinned(item: InputFile | str | Path, limit: int = MAX_INPUT_BYTES) -> Iterat
             shutil.rmtree(private, ignore_errors=True)
 
 
-def snapshots(items: Iterable[Snapshot | InputFile | str | Path]) -> list[Snapshot]:
-    """:func:`snapshot` of each item not read yet, once per resolved path (the first mention wins)."""
+def snapshots(items: Iterable[Snapshot | InputFile | str | Path],
+              expected: Mapping[str, tuple[int, ...]] | None = None) -> list[Snapshot]:
+    """:func:`snapshot` of each item not read yet, once per resolved path (the first mention wins).
+
+    ``expected`` maps a path as given to the file's :func:`identity` when
+    the run first looked at it (see :func:`snapshot`).
+    """
     seen: dict[Path, Snapshot] = {}
+    expected = expected or {}
     for item in items:
         if isinstance(item, Snapshot):
             seen.setdefault(item.resolved, item)
@@ -364,7 +391,7 @@ def snapshots(items: Iterable[Snapshot | InputFile | str | Path]) -> list[Snapsh
         item = item if isinstance(item, InputFile) else InputFile(item)
         key = Path(item.path).resolve()
         if key not in seen:
-            seen[key] = snapshot(item)
+            seen[key] = snapshot(item, expected.get(os.fspath(item.path)))
     return list(seen.values())
 
 
@@ -1058,7 +1085,7 @@ def rerun_context(plan: RerunPlan) -> Iterator[RerunPlan]:
 
 __all__ = [
     "COPIES", "InputFile", "LIBRARIES", "RECORDED_COMMANDS", "RUN_FILE", "RUN_FORMAT", "Pinned", "RerunPlan",
-    "Snapshot", "StoredInput", "pinned", "plugin_distributions", "prepare_rerun", "read_regular", "read_rerun",
-    "read_run_record", "rerun_context", "run_record", "scenario_inputs", "scenario_seeds", "snapshot",
+    "Snapshot", "StoredInput", "identity", "pinned", "plugin_distributions", "prepare_rerun", "read_regular",
+    "read_rerun", "read_run_record", "rerun_context", "run_record", "scenario_inputs", "scenario_seeds", "snapshot",
     "snapshots", "versions", "write_rerun_inputs", "write_run_record",
 ]

@@ -384,6 +384,10 @@ class OutputClaim:
     existed : str or None
         What ``OUT`` was when the claim was made: ``"results"`` (a
         non-empty folder), ``"empty"`` (an empty folder) or None (absent).
+    seen : dict
+        Path as given -> the file's identity (device, inode, size,
+        modification and change times) when it was guarded, before the run
+        read it: a file recorded later must still be that one, unchanged.
     """
 
     out: Path
@@ -394,6 +398,7 @@ class OutputClaim:
     pending: list = field(default_factory=list)
     published: bool = False
     existed: str | None = None
+    seen: dict = field(default_factory=dict)
 
     def guard(self, inputs: Iterable[Any]) -> None:
         """Note input files to record when publishing, refusing any that lies inside ``OUT``; read nothing yet.
@@ -404,9 +409,13 @@ class OutputClaim:
         ------
         OutputError
         """
-        from .provenance import InputFile
+        from .provenance import InputFile, identity
 
         items = [i if isinstance(i, InputFile) else InputFile(i) for i in inputs]
+        for item in items:  # before anything reads it: the record must hold what the run read
+            found = identity(item.path)
+            if found is not None:
+                self.seen.setdefault(os.fspath(item.path), found)
         self.pending.extend(items)
         self._refuse_inside((Path(i.path).resolve(), i) for i in items)
 
@@ -419,7 +428,7 @@ class OutputClaim:
         """
         from .provenance import snapshots
 
-        self.snapshots = snapshots([*self.snapshots, *inputs])
+        self.snapshots = snapshots([*self.snapshots, *inputs], self.seen)
         self.check_inputs()
 
     def add_snapshot(self, snap: Any) -> None:

@@ -506,3 +506,28 @@ def test_an_option_of_the_wrong_shape_is_one_line_and_writes_nothing(tmp_path, k
     assert res.exit_code == 2, res.output
     assert res.stderr.strip() == f"electroloc: error: {folder}: run.json: {message}"
     assert _KeptScratch.made == []
+
+
+def test_a_scenario_swapped_after_it_was_loaded_is_not_recorded_as_the_one_used(tmp_path, monkeypatch):
+    """The record must hold what the run read: a scenario file replaced between its loading and its
+    recording (the record would hold the other file, seed 99) is refused in one line."""
+    scenario, other = tmp_path / "s.yaml", tmp_path / "other.yaml"
+    scenario.write_text(SCENARIO)
+    other.write_text(SCENARIO.replace("seed: 2", "seed: 99"))
+    import electroloc.scenario
+
+    real = electroloc.scenario.load_scenario
+
+    def load_then_swap(path):
+        loaded = real(path)
+        os.replace(other, scenario)
+        return loaded
+
+    monkeypatch.setattr(electroloc.scenario, "load_scenario", load_then_swap)
+    out = tmp_path / "out"
+    res = _run("simulate", scenario, "--no-figures", "--out", out)
+    assert res.exit_code == 2, res.output
+    assert res.stderr.strip() == (f"electroloc: error: {scenario}: changed while electroloc ran (it was replaced or "
+                                  "rewritten after the run first looked at it), so the record might not hold what "
+                                  "the run read: run again")
+    assert not out.exists()
