@@ -190,6 +190,33 @@ def _sized(plan) -> None:
         _progress(f"note: {line}")
 
 
+def _read_pinned_log(log: Path, reader):
+    """``reader``'s Log of the bytes of LOG that the record stores: read once, hashed, and parsed from that file.
+
+    A log swapped or rewritten while it is read is refused (one line),
+    never recorded as a file the run did not use.
+    """
+    import dataclasses
+
+    from .logs import MAX_LOG_BYTES
+    from .provenance import InputFile, pinned
+
+    claim = click.get_current_context().meta.get(_CLAIM)
+    item = InputFile(log, "log", "log")
+    with pinned(item, MAX_LOG_BYTES) as pin:
+        if pin is None:  # not a regular file, or too large: the reader says so in its own words
+            recorded = reader(log)
+        else:
+            recorded = dataclasses.replace(pin.read(reader), path=str(log))
+    if pin is None:  # the reader accepted what could not be pinned: a file that changed meanwhile
+        from .errors import OutputError
+
+        raise OutputError(f"{log}: changed while electroloc read it; run again when it is complete")
+    if claim is not None:
+        claim.add_snapshot(pin.snapshot)
+    return recorded
+
+
 def load_scenarios(paths):
     """Load and validate every scenario before any work starts (so bad input writes nothing)."""
     from .errors import ScenarioError
@@ -512,7 +539,8 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
 
     size = log_size(log)
     _sized(estimate_log(log, found=size))
-    recorded = read_log(log, sensor, model.channels, free, model.detection, sized=size)
+    recorded = _read_pinned_log(log, lambda path: read_log(path, sensor, model.channels, free, model.detection,
+                                                           sized=size))
     _progress(f"read {log}: {describe(recorded)}")
     from .resources import estimate_estimate
 
@@ -566,7 +594,7 @@ def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: 
 
     size = log_size(log)
     _sized(estimate_log(log, found=size))
-    recorded = read_log(log, sensor, model.channels, sized=size)
+    recorded = _read_pinned_log(log, lambda path: read_log(path, sensor, model.channels, sized=size))
     result = run(recorded, cfg, sensor, quantities)
     for row in result.to_frame().itertuples(index=False):
         _progress(f"  {row.quantity}{f'[{row.channel}]' if row.channel else ''} = {row.value:.6g} "
@@ -754,41 +782,88 @@ def rerun(ctx: click.Context, folder: Path, out: Path, force: bool) -> None:
     """
     import tempfile
 
-    from .provenance import prepare_rerun, rerun_context
+    from .provenance import read_rerun, rerun_context, write_rerun_inputs
 
+    plan = read_rerun(folder)  # the whole record is checked; nothing is written before it passes
+    record = folder / "run.json"
+    command = main.get_command(ctx, plan.command)
+    if command is None or plan.command == ctx.info_name:
+        raise ElectrolocError(f"{folder}: run.json records the command '{plan.command}', "
+                              "which this electroloc cannot re-run")
+    filled = plan.slots()
+    for param in command.params:
+        if not isinstance(param.type, click.Path) or param.name == "out":
+            continue
+        value = plan.params.get(param.name)
+        for index, item in enumerate(value) if isinstance(value, list) else [(None, value)]:
+            if item is not None and (param.name, index) not in filled:
+                raise ElectrolocError(f"{record}: params.{param.name}: names {shown(item)}, a file of which the "
+                                      "record stores no copy; a re-run reads only the stored copies")
+    if plan.command == "sweep" and plan.params.get("scheduler") is not None:
+        # A record does not choose which machine this one talks to (a Dask scheduler sends pickles).
+        plan.notes.append(f"the sweep ran on the Dask scheduler {shown(plan.params['scheduler'])}; the re-run "
+                          "runs here instead, with the recorded --workers (a cluster: `electroloc sweep --scheduler`)")
+        plan.params["scheduler"] = None
+    _replayed(ctx, command, {**plan.params, "out": str(out), "force": force}, folder)  # refuse before writing
+    for note in plan.notes:
+        _progress(f"note: {note}")
+    _progress(f"re-running electroloc {plan.command} as recorded in {record}")
+    ctx.meta[_RERUN_COMMAND] = plan.command
     with tempfile.TemporaryDirectory(prefix="electroloc-rerun-") as scratch:
-        plan = prepare_rerun(folder, scratch)
-        command = main.get_command(ctx, plan.command)
-        if command is None or plan.command == ctx.info_name:
-            raise ElectrolocError(f"{folder}: run.json records the command '{plan.command}', "
-                                  "which this electroloc cannot re-run")
-        for note in plan.notes:
-            _progress(f"note: {note}")
-        _progress(f"re-running electroloc {plan.command} as recorded in {folder / 'run.json'}")
-        ctx.meta[_RERUN_COMMAND] = plan.command
+        write_rerun_inputs(plan, scratch)
         kwargs = _replayed(ctx, command, {**plan.params, "out": str(out), "force": force}, folder)
         with rerun_context(plan):
             ctx.invoke(command, **kwargs)
 
 
 def _replayed(ctx: click.Context, command: click.Command, recorded: dict, folder: Path) -> dict:
-    """The recorded options as ``command``'s callback takes them (types converted, option callbacks run)."""
+    """The recorded options as ``command``'s callback takes them (types converted, option callbacks run).
+
+    A value of the wrong shape (a list for a single value, a mapping, a
+    number for a flag) is refused in one line, as a value click refuses is.
+    """
+    import re
+
     known = {p.name: p for p in command.params}
     unknown = sorted(set(recorded) - set(known))
     if unknown:
-        raise ElectrolocError(f"{folder}: run.json records option(s) {', '.join(unknown)} that "
+        names = [n if re.fullmatch(r"[A-Za-z0-9_]{1,40}", n) else shown(n) for n in unknown[:5]]
+        raise ElectrolocError(f"{folder}: run.json records option(s) {', '.join(names)} that "
                               f"'electroloc {command.name}' of this version does not have")
+    for name, param in known.items():
+        if param.required and recorded.get(name) in (None, [], ""):
+            raise ElectrolocError(f"{folder}: run.json: option '{name}' is required, and the record gives it no "
+                                  "value")
     kwargs = {}
     for name, value in recorded.items():
         param = known[name]
+        if not _recorded_shape(param, value):
+            raise ElectrolocError(f"{folder}: run.json: option '{name}': {shown(value)} is not a value it takes")
         try:
             value = param.type_cast_value(ctx, value)
             if param.callback is not None:
                 value = param.callback(ctx, param, value)
         except click.BadParameter as exc:
             raise ElectrolocError(f"{folder}: run.json: option '{name}': {exc.format_message()}") from None
+        except (TypeError, ValueError, AttributeError, OverflowError):
+            raise ElectrolocError(f"{folder}: run.json: option '{name}': {shown(value)} is not a value it takes") \
+                from None
         kwargs[name] = value
     return kwargs
+
+
+def _recorded_shape(param: click.Parameter, value) -> bool:
+    """Whether a value read from run.json has the shape ``param`` takes: a list of plain values or one."""
+    plain = (str, int, float, bool)
+    if value is None:
+        return True
+    if param.multiple or param.nargs != 1:
+        return isinstance(value, list) and all(isinstance(v, plain) for v in value)
+    if isinstance(param, click.Option) and param.is_flag:
+        return isinstance(value, bool)
+    if isinstance(param.type, click.Path):
+        return isinstance(value, str)
+    return isinstance(value, plain)
 
 
 #: Thread-count variables of the BLAS libraries numpy and scipy are built with.

@@ -41,6 +41,7 @@ import os
 import re
 import shutil
 import signal
+import stat
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -383,6 +384,10 @@ class OutputClaim:
     existed : str or None
         What ``OUT`` was when the claim was made: ``"results"`` (a
         non-empty folder), ``"empty"`` (an empty folder) or None (absent).
+    seen : dict
+        Path as given -> the file's identity (device, inode, size,
+        modification and change times) when it was guarded, before the run
+        read it: a file recorded later must still be that one, unchanged.
     """
 
     out: Path
@@ -393,6 +398,7 @@ class OutputClaim:
     pending: list = field(default_factory=list)
     published: bool = False
     existed: str | None = None
+    seen: dict = field(default_factory=dict)
 
     def guard(self, inputs: Iterable[Any]) -> None:
         """Note input files to record when publishing, refusing any that lies inside ``OUT``; read nothing yet.
@@ -403,9 +409,13 @@ class OutputClaim:
         ------
         OutputError
         """
-        from .provenance import InputFile
+        from .provenance import InputFile, identity
 
         items = [i if isinstance(i, InputFile) else InputFile(i) for i in inputs]
+        for item in items:  # before anything reads it: the record must hold what the run read
+            found = identity(item.path)
+            if found is not None:
+                self.seen.setdefault(os.fspath(item.path), found)
         self.pending.extend(items)
         self._refuse_inside((Path(i.path).resolve(), i) for i in items)
 
@@ -418,7 +428,23 @@ class OutputClaim:
         """
         from .provenance import snapshots
 
-        self.snapshots = snapshots([*self.snapshots, *inputs])
+        self.snapshots = snapshots([*self.snapshots, *inputs], self.seen)
+        self.check_inputs()
+
+    def add_snapshot(self, snap: Any) -> None:
+        """Record an input already read (an :class:`~electroloc.provenance.Snapshot`), in place of its guarded entry.
+
+        The bytes the run used are recorded, not the file's content when
+        the results are published.
+
+        Raises
+        ------
+        OutputError
+        """
+        from .provenance import snapshots
+
+        self.pending = [i for i in self.pending if os.fspath(i.path) != os.fspath(snap.input.path)]
+        self.snapshots = snapshots([*self.snapshots, snap])
         self.check_inputs()
 
     def check_inputs(self) -> None:
@@ -472,6 +498,7 @@ class OutputClaim:
         out, target = self.out, self.target
         try:
             stage = Path(tempfile.mkdtemp(prefix=f".{target.name}.tmp-", dir=target.parent))
+            made = os.lstat(stage)
             os.chmod(stage, 0o755)
             (stage / MARKER).write_text("written by electroloc; `--force` may replace this folder\n", encoding="utf-8")
         except OSError as exc:
@@ -485,6 +512,7 @@ class OutputClaim:
             self.check_inputs()
             check_out_dir(out, self.force)  # again: someone may have put files into OUT during the run
             _pause("staged")
+            self._check_stage(stage, made)
         except OSError as exc:  # (OutputError is not an OSError: it passes to the clause below)
             _discard(stage)
             raise OutputError(f"{out}: cannot write the results: {exc.strerror or exc}; {self.state()}") from None
@@ -492,6 +520,28 @@ class OutputClaim:
             _discard(stage)
             raise
         self._publish(stage)
+
+    def _check_stage(self, stage: Path, made: os.stat_result) -> None:
+        """Refuse to publish a staging folder that is not the one made for this run, whole.
+
+        A staging folder deleted while the results were written can come
+        back empty: a writer that makes its subfolder makes the missing
+        parents too. The folder must still be the same one (device and
+        inode) and hold the marker written first.
+
+        Raises
+        ------
+        OutputError
+        """
+        try:
+            now = os.lstat(stage)
+            same = (stat.S_ISDIR(now.st_mode) and (now.st_dev, now.st_ino) == (made.st_dev, made.st_ino)
+                    and os.path.isfile(stage / MARKER))
+        except OSError:
+            same = False
+        if not same:
+            raise OutputError(f"{self.out}: the staging folder {stage.name} was removed or replaced while the "
+                              f"results were written, so some would be missing; {self.state()}")
 
     def _publish(self, stage: Path) -> None:
         with shielded() as caught:
