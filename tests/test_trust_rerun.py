@@ -439,9 +439,11 @@ def test_a_log_rewritten_in_place_while_it_is_read_is_refused(tmp_path, two_logs
     out = tmp_path / "out"
     res = _run("estimate", log, "--config", cfg, "--out", out)
     assert res.exit_code == 2, res.output
+    # The reader's own check (its size and times since the memory check) finds it first; the pinned
+    # read's hash check behind it would refuse it too.
     assert res.stderr.strip().splitlines()[-1] == (
-        f"electroloc: error: {log}: changed while electroloc read it (it was replaced or rewritten); the results "
-        "would not match the record: run again")
+        f"electroloc: error: {log}: changed after it was sized for the memory check (replaced or written to); run "
+        "the command again once the log is complete")
     assert not out.exists()
 
 

@@ -205,7 +205,8 @@ def test_a_pipe_as_base_scenario_or_sweep_file_is_refused_before_it_is_read(tmp_
                               env={**os.environ, "MPLBACKEND": "Agg", "PYTHONPATH": str(ROOT)})
         assert proc.returncode == 2, proc.stderr
         lines = proc.stderr.strip().splitlines()
-        assert len(lines) == 1 and message in lines[0] and "is a named pipe (FIFO), not a regular file" in lines[0], proc.stderr
+        assert len(lines) == 1 and message in lines[0], proc.stderr
+        assert "is a named pipe (FIFO), not a regular file" in lines[0], proc.stderr
         assert not (tmp_path / "out").exists()
 
 
