@@ -791,6 +791,11 @@ def rerun(ctx: click.Context, folder: Path, out: Path, force: bool) -> None:
         raise ElectrolocError(f"{folder}: run.json records the command '{plan.command}', "
                               "which this electroloc cannot re-run")
     filled = plan.slots()
+    if plan.command == "sweep":
+        # The folders a sweep was allowed to read its base scenario from are not replayed: a re-run
+        # reads the stored copy of the base, which the confinement accepts as such, and a record does
+        # not choose which folders of this machine a run may read.
+        plan.params["allow_scenarios"] = []
     for param in command.params:
         if not isinstance(param.type, click.Path) or param.name == "out":
             continue
