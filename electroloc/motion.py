@@ -85,25 +85,27 @@ class StepInputs:
 
 @overload
 def rk4_increment(
-    alpha: np.ndarray, u: StepInputs, dt: float | np.ndarray, jacobian: Literal[True] = True
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]: ...
+    alpha: np.ndarray | float, u: StepInputs, dt: float | np.ndarray, jacobian: Literal[True] = True
+) -> tuple[Any, Any, Any]: ...
 
 
 @overload
 def rk4_increment(
-    alpha: np.ndarray, u: StepInputs, dt: float | np.ndarray, jacobian: Literal[False]
-) -> tuple[np.ndarray, np.ndarray, None]: ...
+    alpha: np.ndarray | float, u: StepInputs, dt: float | np.ndarray, jacobian: Literal[False]
+) -> tuple[Any, Any, None]: ...
 
 
 def rk4_increment(
-    alpha: np.ndarray, u: StepInputs, dt: float | np.ndarray, jacobian: bool = True
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    alpha: np.ndarray | float, u: StepInputs, dt: float | np.ndarray, jacobian: bool = True
+) -> tuple[Any, Any, Any]:
     """One classical RK4 step of eq. (8).
 
     Parameters
     ----------
-    alpha : array_like, rad
-        Angle at the start of the step.
+    alpha : array_like or float, rad
+        Angle at the start of the step. A Python float (with float inputs
+        and ``dt``) computes one step in floats, equal bit for bit to the
+        same step of an array call.
     u : StepInputs
         Inputs at the start, middle and end of the step.
     dt : float or ndarray, s
@@ -122,18 +124,35 @@ def rk4_increment(
         the only non-trivial entry of the step's state-transition Jacobian
         ``F = [[1, ddelta_d_dalpha], [0, 1]]``; ``None`` when not asked for.
     """
-    alpha = np.asarray(alpha, dtype=np.float64)
+    if isinstance(alpha, float):
+        # One step in Python floats (an online filter's step): the same
+        # expressions, and numpy's cos and sin, so that every number equals,
+        # bit for bit, that step's entry of the vectorised call (+, -, *, /
+        # are IEEE operations either way; ``math.cos`` may differ from
+        # ``np.cos`` in the last bit on some platforms).
+        cos, sin, zero = _cos1, _sin1, 0.0
+    else:
+        alpha = np.asarray(alpha, dtype=np.float64)
+        cos, sin, zero = np.cos, np.sin, np.zeros_like(alpha)
     # Stage angles: alpha + c_i, with c_i independent of the state.
     c2 = dt / 2 * u.w0
     c3 = dt / 2 * u.wh
     c4 = dt * u.wh
     a1, a2, a3, a4 = alpha, alpha + c2, alpha + c3, alpha + c4
-    delta_d = -dt / 6 * (u.V0 * np.cos(a1) + 2 * u.Vh * np.cos(a2) + 2 * u.Vh * np.cos(a3) + u.V1 * np.cos(a4))
+    delta_d = -dt / 6 * (u.V0 * cos(a1) + 2 * u.Vh * cos(a2) + 2 * u.Vh * cos(a3) + u.V1 * cos(a4))
     ddelta = None
     if jacobian:
-        ddelta = dt / 6 * (u.V0 * np.sin(a1) + 2 * u.Vh * np.sin(a2) + 2 * u.Vh * np.sin(a3) + u.V1 * np.sin(a4))
-    delta_alpha = dt / 6 * (u.w0 + 4 * u.wh + u.w1) + np.zeros_like(alpha)
+        ddelta = dt / 6 * (u.V0 * sin(a1) + 2 * u.Vh * sin(a2) + 2 * u.Vh * sin(a3) + u.V1 * sin(a4))
+    delta_alpha = dt / 6 * (u.w0 + 4 * u.wh + u.w1) + zero
     return delta_d, delta_alpha, ddelta
+
+
+def _cos1(x: float) -> float:
+    return float(np.cos(x))
+
+
+def _sin1(x: float) -> float:
+    return float(np.sin(x))
 
 
 @dataclass(frozen=True)

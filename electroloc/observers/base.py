@@ -25,16 +25,17 @@ health checks and divergence flagging live there, once for every filter.
 
 from __future__ import annotations
 
+import copy
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, ClassVar
 
 import numpy as np
 
 from ..errors import ElectrolocError
-from ..motion import TWO_PI, StepInputs, wrap_angle  # noqa: F401  (wrap_angle re-exported)
+from ..motion import TWO_PI, StepInputs, rk4_increment, wrap_angle  # noqa: F401  (wrap_angle re-exported)
 from ..sensor import BoundSensor
 
 
@@ -181,6 +182,59 @@ def input_noise_covariance(alpha: Any, V: Any, dt: Any, sigma_V: float, sigma_w:
     return g00 * g00 * vV + g01 * g01 * vw, g01 * g11 * vw, g11 * g11 * vw
 
 
+@dataclass(frozen=True)
+class StepTables:
+    """The per-step constants of the RK4 prediction, one entry per step (Python floats, or ``(N,)`` rows).
+
+    Every RK4 stage angle is ``alpha + c_i`` with ``c_i`` fixed by the
+    inputs, so a step's ``d``-increment at any ``alpha`` follows from its
+    value ``dd0`` and slope ``f0`` at ``alpha = 0``
+    (:mod:`electroloc.observers.ekf`); ``dalpha`` is the step's angle
+    increment, ``q`` the entries of ``Q dt``, ``Vh``, ``wh`` the mid-step
+    inputs and ``dt`` the step's length, for the input noise.
+    """
+
+    dd0: list
+    f0: list
+    dalpha: list
+    q: list
+    Vh: list
+    wh: list
+    dt: list
+
+    @staticmethod
+    def intensity(Q: np.ndarray) -> tuple[float, float, float]:
+        """``Q``'s three distinct entries (the off-diagonal one symmetrised), as floats."""
+        Q = np.asarray(Q, dtype=np.float64)
+        return float(Q[0, 0]), float(0.5 * (Q[0, 1] + Q[1, 0])), float(Q[1, 1])
+
+    @classmethod
+    def of(cls, problem: FilterProblem) -> StepTables:
+        """Every step of ``problem``, vectorised (one call of :func:`~electroloc.motion.rk4_increment`)."""
+        dt, steps = problem.step_columns()
+        shape = np.asarray(steps.V0).shape
+        dd0, dalpha, f0 = rk4_increment(np.zeros(shape), steps, dt)
+        q00, q01, q11 = cls.intensity(problem.Q)
+        dts = problem.dts.tolist()
+        # Python lists: indexing them with an int is ~10x cheaper than numpy;
+        # with every run's own inputs, rows of (N,) arrays.
+        rows = (lambda a: np.asarray(a).tolist()) if len(shape) == 1 else list
+        return cls(rows(dd0), rows(f0), rows(np.broadcast_to(dalpha, shape)),
+                   [(q00 * h, q01 * h, q11 * h) for h in dts],
+                   rows(np.asarray(steps.Vh, dtype=np.float64) * np.ones(shape)),
+                   rows(np.asarray(steps.wh, dtype=np.float64) * np.ones(shape)),
+                   rows(np.reshape(problem.dts, (len(dts),) + (1,) * (len(shape) - 1)) * np.ones(shape)))
+
+    @classmethod
+    def one(cls, dt: float, inputs: StepInputs, Q: np.ndarray) -> StepTables:
+        """One step of length ``dt`` (s) with float ``inputs``: the numbers :meth:`of` gives that step, bit for
+        bit (the same expressions on floats; :func:`~electroloc.motion.rk4_increment` uses numpy's cos and sin
+        on floats too), in a few microseconds."""
+        dd0, dalpha, f0 = rk4_increment(0.0, inputs, dt)
+        q00, q01, q11 = cls.intensity(Q)
+        return cls([dd0], [f0], [dalpha], [(q00 * dt, q01 * dt, q11 * dt)], [inputs.Vh], [inputs.wh], [dt])
+
+
 #: The largest ``domain_margin`` option (m): a margin beyond any sensor's size is a typo.
 MAX_DOMAIN_MARGIN = 1000.0
 
@@ -260,6 +314,21 @@ class BatchFilter(ABC):
     def update(self, state: FilterState, y: list) -> FilterState:
         """Correct the batch with one sample: ``y`` is a list of ``m`` channel values (arrays or floats)."""
 
+    def for_step(self, dt: float, inputs: StepInputs) -> BatchFilter:
+        """This filter re-targeted at one new step: a filter whose step ``0`` has length ``dt`` (s) and ``inputs``
+        (floats), for an online estimator that learns the inputs one sample at a time.
+
+        Its ``predict(state, 0)`` must compute exactly what this filter's
+        ``predict(state, k)`` does for a step ``k`` with the same length and
+        inputs. This default rebuilds the filter from a one-step
+        :class:`FilterProblem` (correct for any plugin whose set-up is
+        elementwise over the steps, but it repeats the whole set-up);
+        a filter with a cheaper way overrides it (the EKF and the UKF
+        replace their :class:`StepTables`).
+        """
+        one = StepInputs(*(np.array([float(getattr(inputs, f))]) for f in ("V0", "Vh", "V1", "w0", "wh", "w1")))
+        return type(self)(replace(self.problem, dt=float(dt), steps=one), self.options)
+
     # --------------------------------------------------------------- helpers
     def project(self, d: Any, alpha: Any) -> Any:
         """Keep the estimate in the model's domain: return ``d`` raised where needed.
@@ -279,6 +348,32 @@ class BatchFilter(ABC):
             return d + short if short > 0 else d
         shortfall = floor - np.asarray(self.sensor.margin(d, alpha), dtype=np.float64)
         return d + np.maximum(shortfall, 0.0)
+
+
+class RK4Filter(BatchFilter):
+    """A filter whose prediction is the RK4 step of eq. (8), read from :class:`StepTables` (the EKF, the UKF).
+
+    Its set-up computes every step's constants at once; :meth:`for_step`
+    computes one step's (:meth:`StepTables.one`) and shares the rest (the
+    sensor, the whitening of ``R``, the options), so an online estimator
+    re-targets it in microseconds.
+    """
+
+    def __init__(self, problem: FilterProblem, options: Mapping[str, Any] | None = None):
+        super().__init__(problem, options)
+        self._input_noise = tuple(float(v) for v in problem.input_noise)
+        self._set_steps(StepTables.of(problem))
+
+    def _set_steps(self, tables: StepTables) -> None:
+        self._dd0, self._f0, self._dalpha, self._q = tables.dd0, tables.f0, tables.dalpha, tables.q
+        self._Vh, self._wh, self._dts = tables.Vh, tables.wh, tables.dt
+
+    def for_step(self, dt: float, inputs: StepInputs) -> RK4Filter:
+        """This filter at one new step (see :meth:`BatchFilter.for_step`): a shallow copy with that step's
+        constants."""
+        new = copy.copy(self)
+        new._set_steps(StepTables.one(dt, inputs, self.problem.Q))
+        return new
 
 
 @dataclass
@@ -311,6 +406,120 @@ class FilterResult:
 
 
 StepCallback = Callable[[int, FilterState, Any, Any], None]
+
+#: A detection sample later than any real one: "not detected (yet)".
+NEVER = np.iinfo(np.int64).max
+
+
+class FilterLoop:
+    """A batch of runs advanced one sample at a time: the per-sample rule of :func:`run_filter`.
+
+    Detection gating, missing channels, health checks and divergence are
+    written here once, for :func:`run_filter` (which knows every sample)
+    and for :class:`electroloc.online.OnlineEstimator` (which learns them
+    one at a time, and the detection sample when it happens).
+
+    Parameters
+    ----------
+    x0 : ndarray (N, 2)
+        Initial estimates (m, rad).
+    P0 : ndarray (2, 2) or (N, 2, 2)
+        Initial covariances.
+    start : ndarray of int (N,)
+        Per run, the detection sample (:data:`NEVER`: not known, see
+        :meth:`detect`).
+    batch : bool
+        Take the array path even for ``N = 1`` (see :func:`run_filter`).
+
+    Attributes
+    ----------
+    state : FilterState
+        After the latest sample.
+    active, diverged : bool or ndarray of bool (N,)
+        After the latest sample: detection latched; the run failed its
+        health check (and is frozen at its last healthy state). Floats and
+        bools on the single-run path, arrays on the batch path.
+    """
+
+    __slots__ = ("state", "scalar", "start", "first", "initial_ok", "active", "diverged", "n_runs")
+
+    def __init__(self, x0: np.ndarray, P0: np.ndarray, start: Any, batch: bool = False):
+        x0 = np.asarray(x0, dtype=np.float64)
+        self.n_runs = n_runs = x0.shape[0]
+        P0 = np.broadcast_to(np.asarray(P0, dtype=np.float64), (n_runs, 2, 2))
+        self.start = np.broadcast_to(np.asarray(start, dtype=np.int64), (n_runs,)).copy()
+        self.state = FilterState.from_arrays(x0, P0, batch=batch)
+        self.scalar = self.state.scalar
+        self.initial_ok = self.state.healthy()
+        self.first = int(self.start[0])
+        self.active: Any = False if self.scalar else np.zeros(n_runs, dtype=bool)
+        self.diverged: Any = False if self.scalar else np.zeros(n_runs, dtype=bool)
+
+    def detect(self, k: int) -> None:
+        """Detection latched at sample ``k`` for every run (before :meth:`advance` of sample ``k``)."""
+        self.start[:] = k
+        self.first = k
+
+    def advance(self, filt: BatchFilter, k: int, step: int, y: Any) -> None:
+        """Process sample ``k``: before detection nothing; at it the first update from the initial state, with
+        no prediction; after it ``filt.predict(state, step)`` (from sample ``k - 1``) then the update.
+
+        ``y`` is the sample's measurement: on the single-run path a list of
+        ``m`` floats, on the batch path an array ``(m,)`` (shared by every
+        run) or ``(N, m)``. A sample with any channel missing (NaN) gets no
+        update. Callers run this under ``np.errstate`` with invalid, over
+        and divide ignored (non-finite numbers are the health check's
+        business).
+        """
+        if self.scalar:
+            first = self.first
+            active = k >= first
+            self.active = active
+            if k == first and not self.initial_ok:
+                self.diverged = True
+            if active and not self.diverged:
+                state = self.state
+                try:
+                    new = state if k == first else filt.predict(state, step)
+                    if not any(v != v for v in y):  # a missing channel (NaN): predict through
+                        new = filt.update(new, y)
+                    healthy = new.healthy()
+                except ArithmeticError:
+                    # Python floats raise (overflow, division by zero) where numpy arrays give inf or
+                    # NaN: the same divergence.
+                    healthy = False
+                except ValueError as exc:
+                    if isinstance(exc, ElectrolocError) or "math domain error" not in str(exc):
+                        raise  # a plugin's or electroloc's own error, not arithmetic: as on the batch path
+                    healthy = False
+                if healthy:
+                    self.state = new
+                else:
+                    self.diverged = True
+            return
+        start = self.start
+        active = k >= start
+        self.active = active
+        diverged = self.diverged | ((k == start) & ~self.initial_ok)
+        live = active & ~diverged
+        if live.any():
+            state = self.state
+            moving = live & (k > start)
+            new = filt.predict(state, step).select(moving, state) if moving.any() else state
+            per_run = y.ndim == 2
+            yk: list[Any] = [y[:, j] for j in range(y.shape[-1])] if per_run else [float(v) for v in y]
+            missing = np.isnan(y).any(axis=-1)
+            if np.all(missing):
+                pass  # no measurement at this sample: predict through
+            elif np.any(missing):
+                filled = [np.where(missing, 0.0, v) for v in yk] if per_run else yk
+                new = filt.update(new, filled).select(~missing, new)
+            else:
+                new = filt.update(new, yk)
+            ok = new.healthy()
+            diverged = diverged | (live & ~ok)
+            self.state = new.select(live & ok, state)
+        self.diverged = diverged
 
 
 def run_filter(
@@ -363,26 +572,18 @@ def run_filter(
     predicts through it. After every prediction and update the run's health is checked
     (:meth:`FilterState.healthy`), and the initial state's at detection. A
     run that fails is flagged as diverged from that sample on and frozen at
-    its last healthy state, so outputs never carry silent NaN.
+    its last healthy state, so outputs never carry silent NaN. The rule for
+    one sample is :meth:`FilterLoop.advance`.
     """
-    x0 = np.asarray(x0, dtype=np.float64)
-    n_runs = x0.shape[0]
-    P0 = np.broadcast_to(np.asarray(P0, dtype=np.float64), (n_runs, 2, 2))
+    loop = FilterLoop(x0, P0, start, batch=batch)
+    n_runs = loop.n_runs
     y = np.asarray(y, dtype=np.float64)
     T = y.shape[0]
-    start = np.broadcast_to(np.asarray(start, dtype=np.int64), (n_runs,)).copy()
-    state = FilterState.from_arrays(x0, P0, batch=batch)
-    scalar = state.scalar
-    initial_ok = state.healthy()
-    if scalar:
-        rows = [[float(v) for v in row] for row in (y if y.ndim == 2 else y[:, 0, :])]
-        first = int(start[0])
-        diverged: Any = False  # a bool on this path, an array of runs on the batch path (so is active)
+    if loop.scalar:
+        rows: Any = [[float(v) for v in row] for row in (y if y.ndim == 2 else y[:, 0, :])]
     else:
-        per_run = y.ndim == 3
-        m = y.shape[-1]
-        diverged = np.zeros(n_runs, dtype=bool)
-
+        rows = y
+    advance = loop.advance
     if keep:
         record: list[tuple] = []
         active_log = np.zeros((T, n_runs), dtype=bool)
@@ -391,57 +592,17 @@ def run_filter(
     # diverged), not numpy warnings on the user's terminal.
     with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
         for k in range(T):
-            if scalar:
-                active: Any = k >= first
-                if k == first and not initial_ok:
-                    diverged = True
-                if active and not diverged:
-                    try:
-                        new = state if k == first else filt.predict(state, k - 1)
-                        if not any(v != v for v in rows[k]):  # a missing channel (NaN): predict through
-                            new = filt.update(new, rows[k])
-                        healthy = new.healthy()
-                    except ArithmeticError:
-                        # Python floats raise (overflow, division by zero) where numpy arrays give inf or
-                        # NaN: the same divergence.
-                        healthy = False
-                    except ValueError as exc:
-                        if isinstance(exc, ElectrolocError) or "math domain error" not in str(exc):
-                            raise  # a plugin's or electroloc's own error, not arithmetic: as on the batch path
-                        healthy = False
-                    if healthy:
-                        state = new
-                    else:
-                        diverged = True
-            else:
-                active = k >= start
-                diverged = diverged | ((k == start) & ~initial_ok)
-                live = active & ~diverged
-                if live.any():
-                    moving = live & (k > start)
-                    new = filt.predict(state, k - 1).select(moving, state) if moving.any() else state
-                    yk: list[Any] = [y[k, :, j] for j in range(m)] if per_run else [float(v) for v in y[k]]
-                    missing = np.isnan(y[k]).any(axis=-1)
-                    if np.all(missing):
-                        pass  # no measurement at this sample: predict through
-                    elif np.any(missing):
-                        filled = [np.where(missing, 0.0, v) for v in yk] if per_run else yk
-                        new = filt.update(new, filled).select(~missing, new)
-                    else:
-                        new = filt.update(new, yk)
-                    ok = new.healthy()
-                    diverged = diverged | (live & ~ok)
-                    state = new.select(live & ok, state)
+            advance(filt, k, k - 1, rows[k])
             if keep:
-                record.append(state.components())
-                active_log[k] = active
-                diverged_log[k] = diverged
+                record.append(loop.state.components())
+                active_log[k] = loop.active
+                diverged_log[k] = loop.diverged
             if callback is not None:
-                callback(k, state, active, diverged)
+                callback(k, loop.state, loop.active, loop.diverged)
     if not keep:
         return None
     comps = np.array(record, dtype=np.float64).reshape(T, 6, n_runs)
     x = np.stack([comps[:, 0], comps[:, 1]], axis=-1)
     P = np.empty((T, n_runs, 2, 2))
     P[..., 0, 0], P[..., 0, 1], P[..., 1, 0], P[..., 1, 1] = comps[:, 2], comps[:, 3], comps[:, 3], comps[:, 4]
-    return FilterResult(x, P, comps[:, 5], active_log, diverged_log, np.minimum(start, T))
+    return FilterResult(x, P, comps[:, 5], active_log, diverged_log, np.minimum(loop.start, T))

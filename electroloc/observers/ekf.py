@@ -51,13 +51,12 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from ..motion import rk4_increment
-from .base import BatchFilter, FilterProblem, FilterState, input_noise_covariance, wrap_angle
+from .base import FilterProblem, FilterState, RK4Filter, input_noise_covariance, wrap_angle
 
 __all__ = ["EKF"]
 
 
-class EKF(BatchFilter):
+class EKF(RK4Filter):
     """Continuous-discrete EKF on batches of runs (entry point ``ekf``).
 
     Parameters
@@ -71,25 +70,6 @@ class EKF(BatchFilter):
 
     def __init__(self, problem: FilterProblem, options: Mapping[str, Any] | None = None):
         super().__init__(problem, options)
-        dt, steps = problem.step_columns()
-        shape = np.asarray(steps.V0).shape
-        dd0, dalpha, f0 = rk4_increment(np.zeros(shape), steps, dt)
-        dalpha = np.broadcast_to(dalpha, shape)
-        dts = problem.dts
-        Q = np.asarray(problem.Q, dtype=np.float64)
-        q = (Q[0, 0] * dts, 0.5 * (Q[0, 1] + Q[1, 0]) * dts, Q[1, 1] * dts)
-        self._input_noise = tuple(float(v) for v in problem.input_noise)
-        self._Vh = np.asarray(steps.Vh, dtype=np.float64) * np.ones(shape)
-        self._wh = np.asarray(steps.wh, dtype=np.float64) * np.ones(shape)
-        self._dts = dts.reshape((len(dts),) + (1,) * (len(shape) - 1)) * np.ones(shape)
-        if len(shape) == 1:
-            # Python lists: indexing them with an int is ~10x cheaper than numpy.
-            self._dd0, self._f0, self._dalpha = dd0.tolist(), f0.tolist(), dalpha.tolist()
-            self._Vh, self._wh, self._dts = self._Vh.tolist(), self._wh.tolist(), self._dts.tolist()
-        else:  # every run has its own measured inputs: rows of (N,) arrays
-            self._dd0, self._f0, self._dalpha = list(dd0), list(f0), list(dalpha)
-            self._Vh, self._wh, self._dts = list(self._Vh), list(self._wh), list(self._dts)  # type: ignore[assignment]
-        self._q = [tuple(float(v[k]) for v in q) for k in range(len(dts))]
         R = np.asarray(problem.R, dtype=np.float64)
         m = len(self.sensor.channels)
         chol = np.linalg.cholesky(R)

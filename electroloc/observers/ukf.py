@@ -60,8 +60,7 @@ from typing import Any
 
 import numpy as np
 
-from ..motion import rk4_increment
-from .base import BatchFilter, FilterProblem, FilterState, input_noise_covariance, wrap_angle
+from .base import FilterProblem, FilterState, RK4Filter, input_noise_covariance, wrap_angle
 
 __all__ = ["UKF"]
 
@@ -94,7 +93,7 @@ def circular_mean(angles: np.ndarray, weights: np.ndarray) -> np.ndarray:
     return np.where(np.hypot(s, c) > 1e-12, np.arctan2(s, c), wrap_angle(angles[0]))
 
 
-class UKF(BatchFilter):
+class UKF(RK4Filter):
     """Continuous-discrete unscented Kalman filter on batches of runs (entry point ``ukf``).
 
     Parameters
@@ -152,22 +151,6 @@ class UKF(BatchFilter):
         w = 1.0 / (2.0 * self._scale)
         self._wm = np.array([lam / self._scale] + [w] * (N_SIGMA - 1))
         self._wc = np.array([lam / self._scale + 1.0 - a * a + b] + [w] * (N_SIGMA - 1))
-        dt, steps = problem.step_columns()
-        shape = np.asarray(steps.V0).shape
-        # As in the EKF: every RK4 stage angle is alpha + c_i, so the step's
-        # d-increment at any alpha follows from its value and slope at 0.
-        dd0, dalpha, f0 = rk4_increment(np.zeros(shape), steps, dt)
-        rows = (lambda a: a.tolist()) if len(shape) == 1 else list
-        self._dd0 = rows(np.asarray(dd0))
-        self._f0 = rows(np.asarray(f0))
-        self._dalpha = rows(np.broadcast_to(dalpha, shape))
-        dts = problem.dts
-        Q = np.asarray(problem.Q, dtype=np.float64)
-        self._q = [(float(Q[0, 0] * h), float(0.5 * (Q[0, 1] + Q[1, 0]) * h), float(Q[1, 1] * h)) for h in dts]
-        self._input_noise = tuple(float(v) for v in problem.input_noise)
-        self._Vh = rows(np.asarray(steps.Vh, dtype=np.float64) * np.ones(shape))
-        self._wh = rows(np.asarray(steps.wh, dtype=np.float64) * np.ones(shape))
-        self._dts = rows(dts.reshape((len(dts),) + (1,) * (len(shape) - 1)) * np.ones(shape))
         R = np.asarray(problem.R, dtype=np.float64)
         self._R = [[float(0.5 * (R[i, j] + R[j, i])) for j in range(len(R))] for i in range(len(R))]
         self._angular = tuple(self.sensor.angular)
