@@ -15,6 +15,8 @@ The public API, kept small and stable (see the README):
 * :func:`observe` -- simulate, then run the observers on each sensor's log;
 * :func:`read_log`, :class:`Log` -- a recorded (or simulated) log;
 * :func:`estimate` -- the observers on a log;
+* :class:`OnlineEstimator`, :class:`OnlineEstimate` -- one observer run online, sample by sample (a robot's
+  control loop), equal to :func:`estimate` on the same log;
 * :func:`calibrate` -- a sensor's gain, offset and parameters from a log with truth;
 * :func:`analyse` -- the observability analysis of a scenario;
 * :func:`monte_carlo` -- N noise realisations per observer and initial estimate;
@@ -46,6 +48,7 @@ from .errors import (
     ParameterError,
     PluginError,
     ResourceError,
+    SampleError,
     ScenarioError,
 )
 
@@ -56,6 +59,7 @@ if TYPE_CHECKING:  # pragma: no cover - for type checkers and IDEs only
     from .montecarlo import monte_carlo
     from .observability import analyse
     from .observe import observe
+    from .online import OnlineEstimate, OnlineEstimator
     from .plugins import load_sensor, sensor_names
     from .scenario import load_config, load_scenario, override
     from .sensor import PARAMETERS, PHYSICAL, NumericSensor, ParameterSpec, SensorModel, SymbolicSensor
@@ -76,6 +80,8 @@ _LAZY = {
     "simulate": "simulate",
     "observe": "observe",
     "estimate": "estimate",
+    "OnlineEstimator": "online",
+    "OnlineEstimate": "online",
     "calibrate": "calibration",
     "analyse": "observability",
     "monte_carlo": "montecarlo",
@@ -99,6 +105,7 @@ __all__ = [
     "ParameterError",
     "PluginError",
     "ResourceError",
+    "SampleError",
     "ScenarioError",
     "NumericSensor",
     "ParameterSpec",
@@ -111,6 +118,8 @@ __all__ = [
     "simulate",
     "observe",
     "estimate",
+    "OnlineEstimator",
+    "OnlineEstimate",
     "calibrate",
     "analyse",
     "monte_carlo",

@@ -139,3 +139,24 @@ class ResourceError(ElectrolocError):
         self.available = available
         self.reason = reason
         super().__init__(reason)
+
+
+class SampleError(ValueError, ElectrolocError):
+    """A sample given to an online estimator is refused (its time does not increase, a value is not finite,
+    it has the wrong number of channels); the estimator is left as it was.
+
+    Attributes
+    ----------
+    field : str
+        What is wrong: ``t``, ``V``, ``psi_dot`` or ``measurement``.
+    value : object
+        The offending value.
+    reason : str
+        The message.
+    """
+
+    def __init__(self, reason: str, field: str, value: Any = None):
+        self.field = field
+        self.value = value
+        self.reason = reason
+        super().__init__(reason)

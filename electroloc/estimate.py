@@ -17,6 +17,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -29,8 +30,9 @@ from .plugins import load_observer
 from .scenario import ObserverSpec, Scenario
 
 __all__ = [
-    "ESTIMATE_COLUMNS", "Estimation", "ObserverRun", "build_filter", "detection_start", "detection_warnings",
-    "estimate", "log_steps", "observer_sensor",
+    "ESTIMATE_COLUMNS", "DetectionRule", "Estimation", "ObserverRun", "build_filter", "detection_rule",
+    "detection_start", "detection_warnings", "early_detection_warning", "estimate", "log_steps", "observer_filter",
+    "observer_sensor", "step_length",
 ]
 
 ESTIMATE_COLUMNS = ("t", "observer", "init", "d", "alpha", "d_hat", "alpha_hat", "P_dd", "P_da", "P_aa",
@@ -54,13 +56,45 @@ def observer_sensor(spec: ObserverSpec, log: Log):
     return spec.bound_sensor(log.free_values if spec.free_value == "truth" else None)
 
 
-def detection_start(config: Scenario, spec: ObserverSpec, y: np.ndarray, sensor=None) -> np.ndarray:
-    """Detection sample per run from one sensor's measurements ``(T, m)`` or ``(T, N, m)``.
+@dataclass(frozen=True)
+class DetectionRule:
+    """An observer's detection test (Sec. III-B): which channel, compared with which far-field value, how.
 
-    The threshold, mode and persistence are the configuration's
-    ``detection``; ``sigma`` mode uses its noise on the detection channel,
-    and the far-field value is the observer's (``sensor``, with its
-    calibration and free-value choice; by default ``spec.bound_sensor()``).
+    Attributes
+    ----------
+    channel : int
+        Index of the sensor's detection channel.
+    free_value : float, A
+        The observer's far-field value of that channel.
+    threshold, mode, sigma, persistence
+        As :func:`electroloc.metrics.detection_index` takes them.
+    """
+
+    channel: int
+    free_value: float
+    threshold: float
+    mode: str
+    sigma: float
+    persistence: int
+
+    def start(self, y: np.ndarray) -> np.ndarray:
+        """Detection sample per run from measurements ``(T, m)`` or ``(T, N, m)``."""
+        return np.atleast_1d(metrics.detection_index(
+            y[..., self.channel], self.free_value, self.threshold, self.mode, self.sigma, self.persistence))
+
+    def latch(self) -> metrics.DetectionLatch:
+        """The same test one sample at a time (:class:`electroloc.metrics.DetectionLatch`)."""
+        return metrics.DetectionLatch(self.free_value, self.threshold, self.mode, self.sigma, self.persistence)
+
+
+def detection_rule(config: Scenario, spec: ObserverSpec, sensor=None) -> DetectionRule:
+    """The configuration's ``detection`` for this observer (``sensor``: its bound sensor, with its calibration and
+    free-value choice; by default ``spec.bound_sensor()``).
+
+    Raises
+    ------
+    ScenarioError
+        ``relative`` mode with a free value of 0.
     """
     sensor = spec.bound_sensor() if sensor is None else sensor
     model = sensor.model
@@ -70,9 +104,31 @@ def detection_start(config: Scenario, spec: ObserverSpec, y: np.ndarray, sensor=
     if det.mode == "relative" and free == 0:
         raise ScenarioError(config.path, "detection.mode",
                             f"'relative' needs a non-zero free value of '{model.detection}'; use mode 'sigma'")
-    return np.atleast_1d(metrics.detection_index(
-        y[..., channel], free, det.threshold, det.mode, config.noise[model.detection], det.persistence,
-    ))
+    return DetectionRule(channel, free, float(det.threshold), det.mode, float(config.noise[model.detection]),
+                         int(det.persistence))
+
+
+def detection_start(config: Scenario, spec: ObserverSpec, y: np.ndarray, sensor=None) -> np.ndarray:
+    """Detection sample per run from one sensor's measurements ``(T, m)`` or ``(T, N, m)``.
+
+    The threshold, mode and persistence are the configuration's
+    ``detection``; ``sigma`` mode uses its noise on the detection channel,
+    and the far-field value is the observer's (``sensor``, with its
+    calibration and free-value choice; by default ``spec.bound_sensor()``).
+    """
+    return detection_rule(config, spec, sensor).start(y)
+
+
+def early_detection_warning(spec: ObserverSpec, sensor, first: float) -> str:
+    """The warning for a detection at the earliest sample it can happen at (``first``: the detection channel's
+    typical value then, A): the far-field value is likely wrong."""
+    j = sensor.channels.index(sensor.model.detection)
+    return (f"observer {spec.name}: the wall was 'detected' at the first sample: "
+            f"the log's {sensor.model.detection} "
+            f"({first:.6g} A) already departs from the observer's free value "
+            f"({float(np.asarray(sensor.free_values())[j]):.6g} A) by more than the threshold. If the robot starts "
+            "far from the wall, the free value is wrong: calibrate the sensor (electroloc calibrate) or set "
+            "free_value")
 
 
 def detection_warnings(config: Scenario, spec: ObserverSpec, sensor, n_samples: int) -> list[str]:
@@ -120,9 +176,33 @@ def build_filter(config: Scenario, spec: ObserverSpec, log: Log | None = None, s
     sensor = observer_sensor(spec, log) if sensor is None else sensor
     steps = log_steps(log.t, log.V, log.psi_dot)
     dts = np.diff(log.t)
-    dt = float(dts[0]) if np.ptp(dts) <= 1e-12 * abs(dts[0]) else dts
+    lengths = step_length(dts, float(dts[0]))
+    dt = float(dts[0]) if np.all(lengths == dts[0]) else lengths
+    return observer_filter(spec, sensor, dt, steps)
+
+
+def observer_filter(spec: ObserverSpec, sensor, dt: Any, steps: StepInputs):
+    """The filter plugin ``spec.filter`` with the observer's noise, options and ``sensor``, over ``steps``."""
     problem = FilterProblem(sensor, dt, steps, spec.matrix("Q"), spec.matrix("R"), (*spec.input_noise,))
     return load_observer(spec.filter)(problem, spec.options)
+
+
+#: Relative difference under which a step is taken to be the log's first step (a rounding of its times).
+STEP_ROUNDING = 1e-12
+
+
+def step_length(dt: Any, first: float) -> Any:
+    """The length (s) the filters give a step of ``dt``: the log's ``first`` step where the two differ by less
+    than :data:`STEP_ROUNDING` relative (the rounding of times written as decimals, ``k * 0.01``), else ``dt``.
+
+    A rule of each step and the first alone, so that an online estimator,
+    which knows no later step, applies it too. Arrays elementwise, or one
+    Python float.
+    """
+    if isinstance(dt, float):
+        return first if abs(dt - first) <= STEP_ROUNDING * abs(first) else dt
+    dt = np.asarray(dt, dtype=np.float64)
+    return np.where(np.abs(dt - first) <= STEP_ROUNDING * abs(first), first, dt)
 
 
 @dataclass(frozen=True)
@@ -219,13 +299,7 @@ def estimate(
             j = sensor.channels.index(sensor.model.detection)
             first = float(np.nanmedian(np.atleast_2d(
                 log.y[:5].reshape(min(5, log.n_samples), -1, len(sensor.channels))[..., j])))
-            warnings.append(
-                f"observer {spec.name}: the wall was 'detected' at the first sample: "
-                f"the log's {sensor.model.detection} "
-                f"({first:.6g} A) already departs from the observer's free value "
-                f"({float(np.asarray(sensor.free_values())[j]):.6g} A) by more than the threshold. If the robot starts "
-                "far from the wall, the free value is wrong: calibrate the sensor (electroloc calibrate) or set "
-                "free_value")
+            warnings.append(early_detection_warning(spec, sensor, first))
         runs[spec.name] = ObserverRun(spec, result, start, np.asarray(sensor.free_values()))  # type: ignore[arg-type]  # keep=True: a result
         if progress is not None:
             when = metrics.detection_time(log.t, start[0])

@@ -51,16 +51,7 @@ def detection_index(
         ``mode`` is unknown, or ``relative`` with ``I_0 = 0``.
     """
     measured = np.asarray(measured, dtype=np.float64)
-    with np.errstate(invalid="ignore"):
-        departure = np.nan_to_num(np.abs(measured - free_value), nan=0.0)
-    if mode == "relative":
-        if free_value == 0:
-            raise ValueError("a relative detection threshold needs a non-zero free value of the detection channel")
-        over = departure / abs(free_value) > threshold
-    elif mode == "sigma":
-        over = departure > threshold * sigma
-    else:
-        raise ValueError(f"unknown detection mode '{mode}'; expected relative or sigma")
+    over = over_threshold(measured, free_value, threshold, mode, sigma)
     T = measured.shape[0]
     k = int(persistence)
     if k > 1:
@@ -69,6 +60,75 @@ def detection_index(
         lagged = np.concatenate([np.zeros((k,) + over.shape[1:], dtype=np.int64), counts[:-k]], axis=0)
         over = (counts - lagged) >= k
     return np.where(over.any(axis=0), np.argmax(over, axis=0), T)
+
+
+def over_threshold(measured: Any, free_value: float, threshold: float, mode: str, sigma: float = 0.0) -> Any:
+    """Per sample: the detection channel departs from its free value by more than the threshold.
+
+    The test of :func:`detection_index`, for an array (elementwise) or one
+    Python float (an online detector, :class:`DetectionLatch`; the same
+    IEEE operations, so the same answer); a missing (NaN) sample is not
+    over.
+
+    Raises
+    ------
+    ValueError
+        ``mode`` is unknown, or ``relative`` with ``I_0 = 0``.
+    """
+    if isinstance(measured, float):  # the same IEEE arithmetic, without numpy's per-call cost
+        departure: Any = abs(measured - free_value)
+        if departure != departure:
+            departure = 0.0
+    else:
+        with np.errstate(invalid="ignore"):
+            departure = np.nan_to_num(np.abs(np.asarray(measured, dtype=np.float64) - free_value), nan=0.0)
+    if mode == "relative":
+        if free_value == 0:
+            raise ValueError("a relative detection threshold needs a non-zero free value of the detection channel")
+        return departure / abs(free_value) > threshold
+    if mode == "sigma":
+        return departure > threshold * sigma
+    raise ValueError(f"unknown detection mode '{mode}'; expected relative or sigma")
+
+
+class DetectionLatch:
+    """:func:`detection_index` one sample at a time, with no look-ahead.
+
+    :meth:`push` takes each sample of the detection channel in turn; the
+    latch closes at the sample that completes ``persistence`` consecutive
+    samples over the threshold (:func:`over_threshold`), the sample
+    :func:`detection_index` returns for the same sequence, and stays
+    closed. The state is one counter: constant time and memory per sample.
+    """
+
+    __slots__ = ("free_value", "threshold", "mode", "sigma", "persistence", "run", "samples", "index")
+
+    def __init__(self, free_value: float, threshold: float, mode: str, sigma: float = 0.0, persistence: int = 1):
+        over_threshold(0.0, free_value, threshold, mode, sigma)  # refuse a bad mode now, not at the first sample
+        self.free_value, self.threshold, self.mode, self.sigma = free_value, threshold, mode, sigma
+        self.persistence = int(persistence)
+        self.run = 0  # consecutive samples over the threshold, up to the latest
+        self.samples = 0
+        self.index: int | None = None  # the detection sample, once latched
+
+    @property
+    def latched(self) -> bool:
+        return self.index is not None
+
+    def push(self, value: float) -> bool:
+        """Take the next sample; True from the detection sample on."""
+        k = self.samples
+        self.samples = k + 1
+        if self.index is not None:
+            return True
+        if over_threshold(value, self.free_value, self.threshold, self.mode, self.sigma):
+            self.run += 1
+            if self.run >= self.persistence:
+                self.index = k
+                return True
+        else:
+            self.run = 0
+        return False
 
 
 def detection_time(t: np.ndarray, start: Any) -> np.ndarray:

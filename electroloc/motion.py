@@ -58,17 +58,19 @@ def wrap_angle(angle: Any) -> Any:
 class StepInputs:
     """The inputs RK4 samples over one step of length ``dt``.
 
-    Each field is an array (one value per step, or broadcastable): the speed
+    Each field is an array (one value per step, or broadcastable), or a
+    float for one step (an online filter's, :meth:`StepTables.one
+    <electroloc.observers.base.StepTables.one>`): the speed
     ``V`` (m/s) and yaw rate ``psi_dot`` (rad/s) at the start, the middle and
     the end of the step.
     """
 
-    V0: np.ndarray
-    Vh: np.ndarray
-    V1: np.ndarray
-    w0: np.ndarray
-    wh: np.ndarray
-    w1: np.ndarray
+    V0: Any
+    Vh: Any
+    V1: Any
+    w0: Any
+    wh: Any
+    w1: Any
 
     @classmethod
     def sample(cls, inputs, t0: np.ndarray, dt: float) -> StepInputs:
@@ -130,7 +132,9 @@ def rk4_increment(
         # bit for bit, that step's entry of the vectorised call (+, -, *, /
         # are IEEE operations either way; ``math.cos`` may differ from
         # ``np.cos`` in the last bit on some platforms).
-        cos, sin, zero = _cos1, _sin1, 0.0
+        cos: Any = _cos1
+        sin: Any = _sin1
+        zero: Any = 0.0
     else:
         alpha = np.asarray(alpha, dtype=np.float64)
         cos, sin, zero = np.cos, np.sin, np.zeros_like(alpha)

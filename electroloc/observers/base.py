@@ -25,7 +25,6 @@ health checks and divergence flagging live there, once for every filter.
 
 from __future__ import annotations
 
-import copy
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Mapping
@@ -91,8 +90,9 @@ class FilterState:
         """
         det = self.P_dd * self.P_aa - self.P_da * self.P_da
         if self.scalar:
-            values = (self.d, self.alpha, self.P_dd, self.P_da, self.P_aa)
-            return all(math.isfinite(v) for v in values) and self.P_dd > 0 and self.P_aa > 0 and det > 0
+            isfinite = math.isfinite  # written out: a generator over the five costs more than the tests
+            return (isfinite(self.d) and isfinite(self.alpha) and isfinite(self.P_dd) and isfinite(self.P_da)
+                    and isfinite(self.P_aa) and self.P_dd > 0 and self.P_aa > 0 and det > 0)
         finite = np.isfinite(self.d) & np.isfinite(self.alpha) & np.isfinite(det)
         finite &= np.isfinite(self.P_dd) & np.isfinite(self.P_da) & np.isfinite(self.P_aa)
         return finite & (self.P_dd > 0) & (self.P_aa > 0) & (det > 0)
@@ -226,12 +226,13 @@ class StepTables:
                    rows(np.reshape(problem.dts, (len(dts),) + (1,) * (len(shape) - 1)) * np.ones(shape)))
 
     @classmethod
-    def one(cls, dt: float, inputs: StepInputs, Q: np.ndarray) -> StepTables:
-        """One step of length ``dt`` (s) with float ``inputs``: the numbers :meth:`of` gives that step, bit for
-        bit (the same expressions on floats; :func:`~electroloc.motion.rk4_increment` uses numpy's cos and sin
-        on floats too), in a few microseconds."""
+    def one(cls, dt: float, inputs: StepInputs, intensity: tuple[float, float, float]) -> StepTables:
+        """One step of length ``dt`` (s) with float ``inputs`` and ``Q``'s :meth:`intensity`: the numbers
+        :meth:`of` gives that step, bit for bit (the same expressions on floats;
+        :func:`~electroloc.motion.rk4_increment` uses numpy's cos and sin on floats too), in a few
+        microseconds."""
         dd0, dalpha, f0 = rk4_increment(0.0, inputs, dt)
-        q00, q01, q11 = cls.intensity(Q)
+        q00, q01, q11 = intensity
         return cls([dd0], [f0], [dalpha], [(q00 * dt, q01 * dt, q11 * dt)], [inputs.Vh], [inputs.wh], [dt])
 
 
@@ -362,6 +363,7 @@ class RK4Filter(BatchFilter):
     def __init__(self, problem: FilterProblem, options: Mapping[str, Any] | None = None):
         super().__init__(problem, options)
         self._input_noise = tuple(float(v) for v in problem.input_noise)
+        self._intensity = StepTables.intensity(problem.Q)
         self._set_steps(StepTables.of(problem))
 
     def _set_steps(self, tables: StepTables) -> None:
@@ -371,8 +373,9 @@ class RK4Filter(BatchFilter):
     def for_step(self, dt: float, inputs: StepInputs) -> RK4Filter:
         """This filter at one new step (see :meth:`BatchFilter.for_step`): a shallow copy with that step's
         constants."""
-        new = copy.copy(self)
-        new._set_steps(StepTables.one(dt, inputs, self.problem.Q))
+        new = object.__new__(type(self))  # a shallow copy, as copy.copy makes it but 5 times cheaper
+        new.__dict__.update(self.__dict__)
+        new._set_steps(StepTables.one(dt, inputs, self._intensity))
         return new
 
 
@@ -473,7 +476,7 @@ class FilterLoop:
         """
         if self.scalar:
             first = self.first
-            active = k >= first
+            active: Any = k >= first
             self.active = active
             if k == first and not self.initial_ok:
                 self.diverged = True
@@ -500,7 +503,7 @@ class FilterLoop:
         start = self.start
         active = k >= start
         self.active = active
-        diverged = self.diverged | ((k == start) & ~self.initial_ok)
+        diverged: Any = self.diverged | ((k == start) & ~self.initial_ok)
         live = active & ~diverged
         if live.any():
             state = self.state
