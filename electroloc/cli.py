@@ -516,9 +516,7 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     if claim is not None:
         claim.add_inputs(inputs[2:])
     first = next(o for o in cfg.observers if o.sensor == sensor)
-    free = None
-    if model.supports("symbolic") and first.free_value == "model":
-        free = float(first.bound_sensor().free_values()[model.channels.index(model.detection)])
+    free = _unit_check_value(first, model)
     from .resources import estimate_log
 
     _sized(estimate_log(log))
@@ -531,6 +529,184 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     with _stage(out, force, [cfg], inputs) as stage:
         write_estimation(result, stage, figure_format)
     _progress(f"wrote {out}")
+
+
+def _unit_check_value(spec, model) -> float | None:
+    """The far-field value of the detection channel a log's unit check compares with, or None for no check.
+
+    The observer's model value, when the model is symbolic (a numeric
+    model's would need its table) and its ``free_value`` is ``model``.
+    """
+    if model.supports("symbolic") and spec.free_value == "model":
+        return float(spec.bound_sensor().free_values()[model.channels.index(model.detection)])
+    return None
+
+
+class _StreamError(Exception):
+    """A track error that ends the stream whatever --on-bad-row says (a bad header, a unit error)."""
+
+    def __init__(self, error: ElectrolocError):
+        super().__init__(str(error))
+        self.error = error
+
+
+def _quiet_stdout() -> None:
+    """After a broken pipe: point stdout at /dev/null, so that nothing more (not even the exit's flush) fails."""
+    import sys
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError):
+        pass  # not a real file (a test's buffer): nothing to quieten
+
+
+@main.command()
+@click.option("--config", "config", required=True, type=click.Path(dir_okay=False, path_type=Path),
+              help="Observer configuration (docs/logs.md).")
+@click.option("--observer", default=None, metavar="NAME",
+              help="The observer to run; default: the configuration's only observer.")
+@click.option("--follow", default=None, type=click.Path(dir_okay=False, path_type=Path), metavar="FILE",
+              help="Read FILE as it is appended to, instead of standard input; end on SIGINT or SIGTERM, or after "
+                   "--idle-timeout.")
+@click.option("--idle-timeout", "idle_timeout", type=float, default=None, metavar="SECONDS",
+              help="With --follow: end after SECONDS without a new byte in FILE.")
+@click.option("--on-bad-row", "on_bad_row", type=click.Choice(["skip", "stop"]), default="skip", show_default=True,
+              help="A bad row (wrong number of cells, not a number, time not increasing): report it on stderr and "
+                   "skip it, or report it and stop (exit 2).")
+@_with_table_progress
+def track(config: Path, observer: str | None, follow: Path | None, idle_timeout: float | None,
+          on_bad_row: str) -> None:
+    """Run one observer online on log rows as they arrive: one estimate row per sample.
+
+    Reads the CSV log format (docs/logs.md: a header line t,V,psi_dot,
+    then the sensor's channels, optionally d,alpha; lines starting with #
+    are skipped) from standard input, or from FILE as it grows with
+    --follow, and writes to standard output, after each row, its rows of
+    estimates.csv (one per initial estimate; the columns and number format
+    of `electroloc estimate`'s, which it reproduces on the same log).
+    Warnings and bad rows go to stderr, each with its line number. Ends at
+    the end of the input (exit 0); on SIGINT or SIGTERM after the current
+    row (exit 0 with --follow, 128 + the signal's number reading stdin);
+    quietly on a broken pipe (exit 0). See docs/online.md.
+    """
+    import math
+    import sys
+    from typing import BinaryIO
+
+    import numpy as np
+
+    from .errors import SampleError, ScenarioError
+    from .estimate import ESTIMATE_COLUMNS
+    from .interrupts import stop_requests
+    from .logs import Log, check_scale
+    from .logstream import LogRowReader, read_lines
+    from .online import OnlineEstimator
+    from .outputs import csv_row
+    from .plugins import load_sensor
+    from .scenario import load_config
+
+    ctx = click.get_current_context()
+    if idle_timeout is not None:
+        if follow is None:
+            raise ElectrolocError("--idle-timeout: needs --follow (standard input ends at its end of file)")
+        if not (math.isfinite(idle_timeout) and idle_timeout > 0):
+            raise ElectrolocError(f"--idle-timeout: must be a positive number of seconds, got {idle_timeout:g}")
+    cfg = load_config(config)
+    try:
+        estimator = OnlineEstimator(cfg, observer)
+    except ScenarioError as exc:
+        if observer is None and exc.key == "observers":
+            raise ElectrolocError(f"{exc}; use --observer NAME") from None
+        raise
+    spec = estimator.spec
+    model = load_sensor(spec.sensor)
+    unit_value = _unit_check_value(spec, model)
+    detection = estimator.rule.channel
+    source = str(follow) if follow is not None else "<stdin>"
+    stream: BinaryIO
+    if follow is not None:
+        try:
+            stream = open(follow, "rb")  # noqa: SIM115 - closed by the context's resources
+        except FileNotFoundError:
+            raise ElectrolocError(f"--follow: {follow}: not found") from None
+        except OSError as exc:
+            raise ElectrolocError(f"--follow: {follow}: cannot read it: {exc.strerror or exc}") from None
+        ctx.call_on_close(stream.close)
+    else:
+        stream = sys.stdin.buffer
+    out = sys.stdout
+    reader = LogRowReader(source, spec.sensor, estimator.channels)
+    _progress(f"track: observer {spec.name} ({spec.filter} on {spec.sensor}, {estimator.n_runs} initial "
+              f"estimate(s)), reading {source}")
+    samples = skipped = 0
+    header_written = checked = False
+
+    def summary() -> str:
+        when = estimator.detection_sample
+        detected = "no detection" if when is None else f"detection at sample {when}"
+        return f"{samples} sample(s), {skipped} bad row(s) skipped, {detected}"
+
+    def sample(number: int, raw: bytes | None):
+        """The line's row and the estimator's result (None for a header or comment line).
+
+        A bad row raises ScenarioError; a bad header or a unit error (every
+        row would be wrong) raises it wrapped in _StreamError."""
+        nonlocal checked
+        header = reader.columns is None
+        try:
+            row = reader.take(number, raw)
+        except ScenarioError as exc:
+            raise (_StreamError(exc) if header else exc) from None
+        if row is None:
+            return None, None
+        if unit_value is not None and not checked and not math.isnan(row.y[detection]):
+            one = Log(spec.sensor, estimator.channels, np.array([row.t]), np.array([row.V]),
+                      np.array([row.psi_dot]), np.array([row.y]), path=source)
+            try:
+                check_scale(one, model.detection, unit_value)
+            except ScenarioError as exc:
+                raise _StreamError(ScenarioError(source, f"line {number}, column {model.detection}",
+                                                 exc.reason)) from None
+            checked = True
+        try:
+            return row, estimator.step(row.t, row.V, row.psi_dot, row.y)
+        except SampleError as exc:  # the reader checks the rows first: a backstop
+            raise ScenarioError(source, f"line {number}", exc.reason) from None
+
+    try:
+        with stop_requests() as stop:
+            for number, raw in read_lines(stream, stop, follow=follow is not None, idle_timeout=idle_timeout):
+                try:
+                    row, result = sample(number, raw)
+                except _StreamError as exc:
+                    raise exc.error from None
+                except ScenarioError as exc:
+                    if on_bad_row == "stop":
+                        raise
+                    skipped += 1
+                    _progress(f"warning: {exc}; row skipped")
+                    continue
+                if not header_written and reader.columns is not None:
+                    out.write(",".join(ESTIMATE_COLUMNS) + "\n")
+                    out.flush()
+                    header_written = True
+                if row is None:
+                    continue
+                samples += 1
+                out.write("".join(csv_row(r) for r in result.rows(spec.name, row.d, row.alpha)))
+                out.flush()
+                for w in result.warnings:
+                    _progress(f"warning: {w}")
+                if estimator.detection_sample == result.sample:
+                    _progress(f"track: detection at t = {result.t:.6g} s (line {row.line})")
+    except Interrupted as exc:
+        _progress(f"track: ended by {exc.name}: {summary()}")
+        ctx.exit(0 if follow is not None else exc.exit_status)
+    except BrokenPipeError:
+        _quiet_stdout()
+        ctx.exit(0)
+    _progress(f"track: {summary()}")
 
 
 @main.command()

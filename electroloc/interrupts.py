@@ -123,4 +123,47 @@ def shielded() -> Iterator[list[int]]:
         yield caught
 
 
-__all__ = ["SIGNALS", "Interrupted", "shielded", "signals_as_exceptions"]
+class StopRequest:
+    """Termination signals as a request to stop at the next safe point (:func:`stop_requests`).
+
+    A signal is recorded in :attr:`signum`; it raises
+    :class:`Interrupted` only inside :meth:`waiting` (a blocking read, a
+    sleep), or at the next entry into it. Work done outside ``waiting``,
+    such as writing one output row, is therefore never cut half-way.
+    """
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._waiting = False
+
+    def _handler(self, signum, frame):
+        self.signum = signum
+        if self._waiting:
+            raise Interrupted(signum)
+
+    @contextlib.contextmanager
+    def waiting(self) -> Iterator[None]:
+        """Within the block a signal raises :class:`Interrupted` at once; one that came before raises on entry."""
+        self._waiting = True
+        try:
+            if self.signum is not None:
+                raise Interrupted(self.signum)
+            yield
+        finally:
+            self._waiting = False
+
+
+@contextlib.contextmanager
+def stop_requests() -> Iterator[StopRequest]:
+    """Within the block, SIGINT, SIGTERM and SIGHUP are :class:`StopRequest`'s: honoured while waiting only.
+
+    For a streaming loop (``electroloc track``): it stops while blocked
+    on its input, never between two writes of one output row. Outside the
+    main thread nothing is installed, and the request never fires.
+    """
+    request = StopRequest()
+    with _handled_by(request._handler):
+        yield request
+
+
+__all__ = ["SIGNALS", "Interrupted", "StopRequest", "shielded", "signals_as_exceptions", "stop_requests"]

@@ -42,7 +42,7 @@ import numpy as np
 from .errors import SampleError, ScenarioError, shown
 from .estimate import detection_rule, early_detection_warning, observer_filter, step_length
 from .logs import GAP_FACTOR
-from .motion import StepInputs
+from .motion import StepInputs, wrap_angle
 from .observers.base import NEVER, FilterLoop
 from .scenario import ObserverSpec, Scenario
 
@@ -109,6 +109,15 @@ class OnlineEstimate:
     def alpha_hat(self) -> np.ndarray:
         """The angle estimates (rad), shape ``(N,)``."""
         return self.x[:, 1]
+
+    def rows(self, observer: str, d: float = math.nan, alpha: float = math.nan) -> list[tuple]:
+        """This sample's rows of ``estimates.csv`` (:data:`~electroloc.estimate.ESTIMATE_COLUMNS`), one per
+        initial estimate: ``t``, ``observer``, ``init``, the truth ``d``, ``alpha`` (wrapped; NaN when unknown),
+        ``d_hat``, ``alpha_hat``, ``P_dd``, ``P_da``, ``P_aa``, ``active`` and ``diverged`` (0/1)."""
+        alpha = wrap_angle(alpha) if alpha == alpha else alpha
+        active = int(self.active)
+        return [(self.t, observer, i, d, alpha, float(x[0]), float(x[1]), float(P[0, 0]), float(P[0, 1]),
+                 float(P[1, 1]), active, int(div)) for i, (x, P, div) in enumerate(zip(self.x, self.P, self.diverged))]
 
 
 class OnlineEstimator:

@@ -13,7 +13,10 @@ optional ``parquet`` extra (pyarrow).
 
 from __future__ import annotations
 
+import csv
 import importlib
+import io
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
@@ -123,6 +126,24 @@ def _no_negative_zero(frame):
         frame = frame.copy()
         frame[floats] = frame[floats] + 0.0  # -0.0 + 0.0 is 0.0: no "-0" in the tables
     return frame
+
+
+def csv_row(values: Sequence[Any]) -> str:
+    """One line of a table as :func:`write_csv` writes it, for a table written row by row (``electroloc track``).
+
+    Floats with :data:`FLOAT_FORMAT`, ``-0`` as ``0`` and NaN as an empty
+    cell; integers as digits; text quoted where the CSV needs it (the
+    minimal quoting pandas uses). Ends with a newline.
+    """
+    cells = []
+    for v in values:
+        if isinstance(v, float):
+            cells.append("" if v != v else FLOAT_FORMAT % (v + 0.0))
+        else:
+            cells.append(str(v))
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="\n").writerow(cells)
+    return buffer.getvalue()
 
 
 def write_csv(frame, path: str | Path) -> Path:
@@ -359,7 +380,7 @@ def write_validation(maps, along, folder: str | Path, figure_format: str = "png"
     return written
 
 __all__ = [
-    "FLOAT_FORMAT", "MARKER", "OutputClaim", "PARQUET_COMPRESSION", "TABLE_FORMATS", "check_out_dir",
+    "FLOAT_FORMAT", "MARKER", "csv_row", "OutputClaim", "PARQUET_COMPRESSION", "TABLE_FORMATS", "check_out_dir",
     "check_table_format", "claim_output", "remove_leftovers", "staged_output", "write_csv", "write_montecarlo",
     "write_calibration_outputs", "write_estimation", "write_observability", "write_observations",
     "write_simulations", "write_table", "write_validation",
