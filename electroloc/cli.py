@@ -687,14 +687,14 @@ def track(config: Path, observer: str | None, follow: Path | None, idle_timeout:
                     skipped += 1
                     _progress(f"warning: {exc}; row skipped")
                     continue
-                if not header_written and reader.columns is not None:
-                    out.write(",".join(ESTIMATE_COLUMNS) + "\n")
-                    out.flush()
-                    header_written = True
                 if row is None:
                     continue
                 samples += 1
-                out.write("".join(csv_row(r) for r in result.rows(spec.name, row.d, row.alpha)))
+                text = "".join(csv_row(r) for r in result.rows(spec.name, row.d, row.alpha))
+                if not header_written:  # with the first row: an input refused before it writes nothing
+                    text = ",".join(ESTIMATE_COLUMNS) + "\n" + text
+                    header_written = True
+                out.write(text)
                 out.flush()
                 for w in result.warnings:
                     _progress(f"warning: {w}")

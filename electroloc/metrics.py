@@ -57,7 +57,8 @@ def detection_index(
     if k > 1:
         # Run lengths of consecutive exceedances via cumulative sums.
         counts = np.cumsum(over, axis=0, dtype=np.int64)
-        lagged = np.concatenate([np.zeros((k,) + over.shape[1:], dtype=np.int64), counts[:-k]], axis=0)
+        # counts k samples earlier (0 before the k-th); [:T], not counts[:-k], for a log shorter than k.
+        lagged = np.concatenate([np.zeros((k,) + over.shape[1:], dtype=np.int64), counts], axis=0)[:T]
         over = (counts - lagged) >= k
     return np.where(over.any(axis=0), np.argmax(over, axis=0), T)
 

@@ -172,8 +172,8 @@ class OnlineEstimator:
         if spec.free_value == "truth" and free_values is None:
             raise ScenarioError(config.path, f"observers[{spec.name}].free_value",
                                 "'truth' needs the truth's far-field values: pass free_values (a simulated log's)")
-        self.sensor = sensor = spec.bound_sensor(
-            None if free_values is None else np.asarray(free_values, dtype=np.float64))
+        self.sensor = sensor = spec.bound_sensor(  # as estimate's observer_sensor
+            np.asarray(free_values, dtype=np.float64) if spec.free_value == "truth" else None)
         inits = np.array(spec.initial_estimates, dtype=np.float64)
         if initial is not None:
             if isinstance(initial, bool) or not isinstance(initial, (int, np.integer)) \
@@ -353,8 +353,8 @@ def _observer(config: Scenario, name: str | None) -> ObserverSpec:
     names = ", ".join(s.name for s in specs)
     if name is None:
         if len(specs) != 1:
-            raise ScenarioError(config.path, "observers", f"has {len(specs)} observers ({names}); say which one "
-                                                          "runs online")
+            raise ScenarioError(config.path, "observers", f"has {len(specs)} observers ({names}); name the one "
+                                                          "to run")
         return specs[0]
     for s in specs:
         if s.name == name:
