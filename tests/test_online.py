@@ -8,6 +8,7 @@ sample, its estimates, covariances, NIS and flags bit for bit.
 from __future__ import annotations
 
 import math
+import pickle
 import queue
 import signal
 import subprocess
@@ -202,6 +203,8 @@ def test_a_time_that_does_not_increase_is_refused_and_changes_nothing(slalom, tm
                 with pytest.raises(SampleError, match=r"t = .* s (repeats the time|goes back in time)") as info:
                     est.step(t, log.V[k], log.psi_dot[k], log.y[k])
                 assert info.value.field == "t" and info.value.value == t
+                again = pickle.loads(pickle.dumps(info.value))  # errors cross process boundaries
+                assert (again.field, again.value, str(again)) == ("t", t, str(info.value))
             with pytest.raises(SampleError, match="has 2 value.*1 channel") as info:
                 est.step(log.t[k] + 1e-3, 1.0, 0.0, [1.0, 2.0])
             with pytest.raises(SampleError, match="V must be finite"):

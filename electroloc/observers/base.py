@@ -20,7 +20,10 @@ two may differ in the last bit where numpy's and the C library's
 transcendental functions differ.
 
 :func:`run_filter` drives a filter over time: detection gating, domain
-health checks and divergence flagging live there, once for every filter.
+health checks and divergence flagging live in :meth:`FilterLoop.advance`,
+once for every filter, and for the online estimator
+(:class:`electroloc.online.OnlineEstimator`) too, which re-targets a filter
+at each new step with :meth:`BatchFilter.for_step`.
 """
 
 from __future__ import annotations
