@@ -443,3 +443,15 @@ def test_a_line_of_megabytes_is_one_bad_row(logged):
     assert result.exit_code == 0, result.output
     assert "line 2: is longer than 65536 bytes" in result.stderr
     assert len(result.stdout.splitlines()) == 3
+
+
+def test_a_row_is_written_as_write_csv_writes_it(tmp_path):
+    import pandas as pd
+
+    from electroloc.outputs import csv_row, write_csv
+
+    frame = pd.DataFrame({"t": [0.1, -0.0, 1e-300, 2.0 / 3.0], "observer": ["O", "a,b", 'say "x"', "O"],
+                          "init": [0, 1, 2, 3], "d": [math.nan, math.inf, -1.5, 123456789012345.0]})
+    written = write_csv(frame, tmp_path / "t.csv").read_text().splitlines(keepends=True)
+    assert written[1:] == [csv_row(row) for row in frame.itertuples(index=False)]
+    assert written[2] == '0,"a,b",1,inf\n'
