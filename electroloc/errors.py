@@ -12,6 +12,7 @@ boundaries when work runs in worker processes).
 
 from __future__ import annotations
 
+import signal
 from typing import Any
 
 #: Longest rendering of an offending value inside a message.
@@ -139,3 +140,37 @@ class ResourceError(ElectrolocError):
         self.available = available
         self.reason = reason
         super().__init__(reason)
+
+
+class WorkerError(ElectrolocError):
+    """A worker process cannot start, cannot load its task, or died (see :mod:`electroloc.workers`)."""
+
+
+class WorkerDied(WorkerError):
+    """The worker processes running task ``index`` died ``deaths`` times, the last one with exit ``status``.
+
+    Attributes
+    ----------
+    index : int
+        The task's position in the task list.
+    deaths : int
+        How many times a worker died running it.
+    status : int
+        The last worker's exit status (negative: the number of the signal that killed it).
+    """
+
+    def __init__(self, index: int, deaths: int, status: int):
+        self.index = index
+        self.deaths = deaths
+        self.status = status
+        super().__init__(f"a worker process died {deaths} time(s) running task {index} ({self.how})")
+
+    @property
+    def how(self) -> str:
+        """``exit status N`` or ``killed by SIGKILL``."""
+        if self.status < 0:
+            try:
+                return f"killed by {signal.Signals(-self.status).name}"
+            except ValueError:
+                return f"killed by signal {-self.status}"
+        return f"exit status {self.status}"

@@ -373,7 +373,7 @@ class NumericSensor(SensorModel):
                 if report:
                     report(done, n, label)
             return vals, errs
-        from .workers import run_tasks
+        from ..workers import run_tasks
 
         tasks = [(_forward_chunk, (type(self), d[sl], alpha[sl], dict(values))) for sl in chunks]
         for index, (v, e) in run_tasks(tasks, workers):

@@ -8,13 +8,12 @@ depend on the engine or on completion order.
 * :class:`InProcess` -- one task after another here, with the batch
   vectorisation inside each task (the default).
 * :class:`LocalProcesses` -- ``N`` long-lived worker processes
-  (:class:`concurrent.futures.ProcessPoolExecutor`, started by ``spawn``:
-  no fork of a process holding threads and open files), each paying the
-  import and compile cost once. At most ``N`` tasks are in flight, so when
-  a worker dies the suspects are the few tasks that were running; each is
-  then re-run alone on a fresh pool, which tells the task that kills its
-  worker from its innocent neighbours, and that task is retried
-  ``retries`` times before the sweep stops with an error naming its cell.
+  (:mod:`electroloc.workers`: fresh Pythons, no fork of a process holding
+  threads and open files, which import only installed packages and end
+  when this process does), each paying the import and compile cost once.
+  Each worker runs one task at a time, so when a worker dies its task is
+  known: it is run again on a fresh worker (the others go on), ``retries``
+  times, before the sweep stops with an error naming its cell.
 * :class:`DaskEngine` -- an existing Dask distributed cluster, through
   ``dask.distributed.Client`` (optional: ``pip install "electroloc[dask]"``;
   nothing else in electroloc imports Dask). Dask reschedules the tasks of
@@ -29,8 +28,6 @@ way. It reaches the caller as :class:`TaskFailed` with the task's index.
 
 from __future__ import annotations
 
-import collections
-import signal
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
@@ -75,14 +72,8 @@ class InProcess:
         pass
 
 
-def _worker_init() -> None:
-    # The parent owns Ctrl-C: it stops the sweep and ends the workers. A
-    # worker that took SIGINT too would print a traceback of its own.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-
 class LocalProcesses:
-    """Run tasks in ``workers`` local processes.
+    """Run tasks in ``workers`` local processes (:mod:`electroloc.workers`).
 
     Parameters
     ----------
@@ -99,88 +90,38 @@ class LocalProcesses:
             raise ElectrolocError(f"--workers: must be an integer >= 1, got {workers!r}")
         self.workers = workers
         self.retries = retries
-        self._pool: Any = None  # a ProcessPoolExecutor while one runs
-
-    def _new_pool(self):
-        import multiprocessing
-        from concurrent.futures import ProcessPoolExecutor
-
-        self._shutdown()
-        self._pool = ProcessPoolExecutor(self.workers, mp_context=multiprocessing.get_context("spawn"),
-                                         initializer=_worker_init)
-        return self._pool
-
-    def _shutdown(self) -> None:
-        pool, self._pool = self._pool, None
-        if pool is None:
-            return
-        # A stopped sweep must not leave workers computing: end them, then
-        # let the executor collect them (it has no public terminate before 3.14).
-        processes = list(getattr(pool, "_processes", {}).values())
-        pool.shutdown(wait=False, cancel_futures=True)
-        for p in processes:
-            if p.is_alive():
-                p.terminate()
-        for p in processes:
-            p.join(timeout=5)
+        self._outcomes: Any = None  # the pool's generator while one runs
 
     def run(self, fn: Callable, tasks: Sequence[Any], on_step: Callable[[int], None] | None = None
             ) -> Iterator[tuple[int | None, Any]]:
         """Yield ``(index, result)`` as tasks complete, and ``(None, None)`` each second without one (for progress)."""
-        from concurrent.futures import FIRST_COMPLETED, wait
-        from concurrent.futures.process import BrokenProcessPool
+        from ..errors import WorkerDied
+        from ..workers import run_pool
 
-        pending = collections.deque(range(len(tasks)))
-        suspects: collections.deque[int] = collections.deque()
-        deaths: collections.Counter[int] = collections.Counter()
-        inflight: dict[Any, int] = {}
-        pool = self._new_pool()
+        self.close()
+        self._outcomes = outcomes = run_pool([(fn, (t,)) for t in tasks], self.workers, retries=self.retries,
+                                             heartbeat=HEARTBEAT)
         try:
-            while pending or inflight or suspects:
-                if suspects:  # alone on the pool: a death now is this task's
-                    i = suspects.popleft()
-                    try:
-                        result = pool.submit(fn, tasks[i]).result()
-                    except BrokenProcessPool:
-                        deaths[i] += 1
-                        if deaths[i] > self.retries:
-                            raise TaskFailed(i, f"its worker process died {deaths[i]} times (killed by the system, "
-                                                "out of memory?); the cells completed so far are kept") from None
-                        suspects.appendleft(i)
-                        pool = self._new_pool()
-                        continue
-                    except ElectrolocError as exc:
-                        raise TaskFailed(i, str(exc)) from None
-                    yield i, result
-                    continue
-                while pending and len(inflight) < self.workers:
-                    i = pending.popleft()
-                    inflight[pool.submit(fn, tasks[i])] = i
-                done, _ = wait(list(inflight), timeout=HEARTBEAT, return_when=FIRST_COMPLETED)
-                if not done:
+            for i, kind, value in outcomes:
+                if i is None:
                     yield None, None
-                    continue
-                broken = False
-                for future in sorted(done, key=inflight.__getitem__):
-                    i = inflight.pop(future)
-                    try:
-                        result = future.result()
-                    except BrokenProcessPool:
-                        broken = True
-                        suspects.append(i)
-                        continue
-                    except ElectrolocError as exc:
-                        raise TaskFailed(i, str(exc)) from None
-                    yield i, result
-                if broken:  # every task still in flight went down with the pool
-                    suspects.extend(sorted(inflight.values()))
-                    inflight.clear()
-                    pool = self._new_pool()
+                elif kind == "error":
+                    if isinstance(value, ElectrolocError):
+                        raise TaskFailed(i, str(value)) from None
+                    raise value
+                else:
+                    yield i, value
+        except WorkerDied as exc:
+            raise TaskFailed(exc.index, f"its worker process died {exc.deaths} times (last: {exc.how}; killed by "
+                                        "the system, out of memory?); the cells completed so far are kept") from None
         finally:
-            self._shutdown()
+            self.close()
 
     def close(self) -> None:
-        self._shutdown()
+        # A stopped sweep must not leave workers computing: closing the pool ends them.
+        outcomes, self._outcomes = self._outcomes, None
+        if outcomes is not None:
+            outcomes.close()
 
 
 class DaskEngine:
@@ -214,10 +155,12 @@ class DaskEngine:
             raise ElectrolocError('--scheduler: running on Dask needs dask.distributed: '
                                   'pip install "electroloc[dask]"') from None
         self.address = address
-        shown_address = getattr(address, "scheduler_address", address)
+        shown_address = _address_text(getattr(address, "scheduler_address", address))
+        if isinstance(address, str):
+            _probe(address, timeout, shown_address)
         try:
             self.client = Client(address, timeout=timeout, set_as_default=False)
-        except (OSError, TimeoutError, ValueError) as exc:
+        except Exception as exc:
             raise ElectrolocError(f"--scheduler {shown_address}: cannot reach the Dask scheduler: "
                                   f"{_one_line(exc)}") from None
         try:
@@ -308,6 +251,94 @@ def make_engine(workers: int | None = None, scheduler: Any = None):
     if workers is not None:
         return LocalProcesses(workers)
     return InProcess()
+
+
+def _probe(address: str, timeout: float, shown_address: str) -> None:
+    """Check that ``address`` is a Dask scheduler that answers, within ``timeout`` seconds, before any Client exists.
+
+    ``Client(address)`` waits with no limit on a server that accepts
+    connections and never answers, and a Client that failed to start prints
+    a traceback of its own when it is collected; so the address is first
+    parsed with Dask's own rules (its protocol must be one Dask knows; not
+    ``inproc://``, which names a scheduler inside this very process; for
+    ``tls://``, the client's certificates must be configured), then asked
+    who it is (Dask's ``identity`` message) on a connection of its own, in a
+    thread this process does not wait for beyond ``timeout``.
+
+    Raises
+    ------
+    ElectrolocError
+        One line naming the address and the reason.
+    """
+    import asyncio
+    import threading
+    import warnings
+
+    from distributed.comm import connect, parse_address
+    from distributed.comm.registry import get_backend
+    from distributed.security import Security
+
+    where = f"--scheduler {shown_address}"
+    with warnings.catch_warnings():  # e.g. ucx's deprecation: the error below says it in one line
+        warnings.simplefilter("ignore")
+        try:
+            scheme, location = parse_address(address)
+            backend = get_backend(scheme)
+            if scheme == "inproc":
+                raise ElectrolocError(f"{where}: an inproc:// address names a scheduler inside this very process; "
+                                      "give the scheduler's tcp:// (or tls://) address")
+            backend.get_address_host(location)  # a malformed host or port raises here
+        except ElectrolocError:
+            raise
+        except Exception as exc:
+            raise ElectrolocError(f"{where}: not a Dask scheduler address: {_one_line(exc)}") from None
+    try:
+        connection_args = Security().get_connection_args("client")
+    except Exception as exc:  # a Dask TLS configuration naming files that cannot be read
+        raise ElectrolocError(f"{where}: the Dask security configuration cannot be used: {_one_line(exc)}") from None
+    if scheme == "tls" and connection_args.get("ssl_context") is None:
+        raise ElectrolocError(f"{where}: a tls:// scheduler needs this client's certificates; set "
+                              "distributed.comm.tls.ca-file, distributed.comm.tls.client.cert and "
+                              "distributed.comm.tls.client.key in the Dask configuration (or the variables "
+                              "DASK_DISTRIBUTED__COMM__TLS__CA_FILE, ...__CLIENT__CERT, ...__CLIENT__KEY)")
+
+    async def identity():
+        comm = await connect(address, timeout=timeout, **connection_args)
+        try:
+            await comm.write({"op": "identity", "reply": True})
+            return await comm.read()
+        finally:
+            comm.abort()
+
+    outcome: dict[str, Any] = {}
+
+    def ask() -> None:
+        try:
+            outcome["reply"] = asyncio.run(asyncio.wait_for(identity(), timeout))
+        except BaseException as exc:  # noqa: BLE001 - reported by the waiting thread
+            outcome["error"] = exc
+
+    # A daemon thread: a name lookup that hangs must not hold this process.
+    thread = threading.Thread(target=ask, daemon=True, name="electroloc-dask-probe")
+    thread.start()
+    thread.join(timeout + 1.0)
+    error = outcome.get("error")
+    if thread.is_alive() or isinstance(error, TimeoutError):
+        raise ElectrolocError(f"{where}: cannot reach the Dask scheduler: no answer within {timeout:g} s "
+                              "(is it a Dask scheduler?)")
+    if error is not None:
+        raise ElectrolocError(f"{where}: cannot reach the Dask scheduler: {_one_line(error)}")
+    reply = outcome.get("reply")
+    kind = reply.get("type") if isinstance(reply, dict) else None
+    if kind != "Scheduler":
+        raise ElectrolocError(f"{where}: this address does not answer as a Dask scheduler "
+                              f"(it says it is {_short(kind or type(reply).__name__)})")
+
+
+def _address_text(address: Any) -> str:
+    """The address as a message shows it: on one line, at most 100 characters."""
+    text = " ".join(str(address).split()) or repr(address)
+    return text if len(text) <= 100 else text[:97] + "..."
 
 
 def _one_line(exc: BaseException) -> str:
