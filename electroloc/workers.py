@@ -47,7 +47,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable, Iterator
 from typing import Any
 
 from .errors import ElectrolocError, WorkerDied, WorkerError
@@ -176,7 +176,7 @@ class _Worker:
 
 
 def run_pool(tasks: Iterable[tuple[Callable, tuple]], workers: int, retries: int = 0,
-             heartbeat: float | None = None) -> Iterator[tuple[int | None, str, Any]]:
+             heartbeat: float | None = None) -> Generator[tuple[int | None, str, Any], None, None]:
     """Run ``function(*args)`` for every task in ``workers`` processes; yield ``(index, kind, value)`` as they finish.
 
     ``kind`` is ``"ok"`` (``value`` is the result) or ``"error"`` (``value``
