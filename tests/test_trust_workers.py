@@ -168,6 +168,20 @@ def test_a_task_from_a_module_that_is_not_installed_is_one_error(tmp_path, monke
                               "'only_here' (workers import only installed packages")
 
 
+def test_a_worker_that_would_import_another_electroloc_refuses_to_start(monkeypatch):
+    """A caller that imported electroloc from a folder of its own would get results of another code."""
+    import electroloc
+    from electroloc import workers
+
+    monkeypatch.setattr(workers, "_origin", lambda: "/elsewhere/electroloc")
+    with pytest.raises(WorkerError) as info:
+        list(run_tasks([(abs, (-1,))], 1))
+    here = os.path.realpath(os.path.dirname(electroloc.__file__))
+    assert str(info.value) == (f"a worker process imports electroloc from {here}, the caller from "
+                               "/elsewhere/electroloc: install electroloc in this Python (workers never import "
+                               "from the working folder)")
+
+
 # ------------------------------------------------------------- lost workers
 def test_a_task_whose_worker_dies_is_run_again_on_a_new_worker_then_named():
     # The last task kills its worker every time; the others complete, and it is tried 1 + 2 times.
