@@ -270,6 +270,8 @@ def run_tasks(tasks: Iterable[tuple[Callable, tuple]], workers: int) -> Iterator
     except WorkerDied as exc:
         raise WorkerError(f"a worker process died ({exc.how}) while evaluating a forward model; run with "
                           "ELECTROLOC_WORKERS=1 to see the error in-process") from None
+    except WorkerError as exc:
+        raise WorkerError(f"{exc}; or tabulate in this process with ELECTROLOC_WORKERS=1") from None
     finally:
         outcomes.close()
 

@@ -34,6 +34,7 @@ from _tiny import TINY_YAML
 from conftest import SCENARIOS
 from electroloc.cli import main
 from electroloc.errors import WorkerDied, WorkerError
+from electroloc.sweep import LocalProcesses
 from electroloc.workers import PARENT_POLL, run_pool, run_tasks
 
 #: Modules a worker imports early; each planted copy leaves a marker, then loads the real module.
@@ -177,9 +178,12 @@ def test_a_worker_that_would_import_another_electroloc_refuses_to_start(monkeypa
     with pytest.raises(WorkerError) as info:
         list(run_tasks([(abs, (-1,))], 1))
     here = os.path.realpath(os.path.dirname(electroloc.__file__))
-    assert str(info.value) == (f"a worker process imports electroloc from {here}, the caller from "
-                               "/elsewhere/electroloc: install electroloc in this Python (workers never import "
-                               "from the working folder)")
+    reason = (f"a worker process imports electroloc from {here}, the caller from /elsewhere/electroloc: install "
+              "electroloc in this Python (workers never import from the working folder)")
+    assert str(info.value) == f"{reason}; or tabulate in this process with ELECTROLOC_WORKERS=1"
+    with pytest.raises(WorkerError) as info:
+        list(LocalProcesses(1).run(abs, [-1]))
+    assert str(info.value) == f"--workers: {reason}; or run without --workers"
 
 
 # ------------------------------------------------------------- lost workers

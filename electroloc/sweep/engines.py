@@ -95,7 +95,7 @@ class LocalProcesses:
     def run(self, fn: Callable, tasks: Sequence[Any], on_step: Callable[[int], None] | None = None
             ) -> Iterator[tuple[int | None, Any]]:
         """Yield ``(index, result)`` as tasks complete, and ``(None, None)`` each second without one (for progress)."""
-        from ..errors import WorkerDied
+        from ..errors import WorkerDied, WorkerError
         from ..workers import run_pool
 
         self.close()
@@ -114,6 +114,8 @@ class LocalProcesses:
         except WorkerDied as exc:
             raise TaskFailed(exc.index, f"its worker process died {exc.deaths} times (last: {exc.how}; killed by "
                                         "the system, out of memory?); the cells completed so far are kept") from None
+        except WorkerError as exc:
+            raise WorkerError(f"--workers: {exc}; or run without --workers") from None
         finally:
             self.close()
 
