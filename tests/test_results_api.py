@@ -54,7 +54,7 @@ def test_each_result_converts_to_a_data_frame(scenario, tmp_path):
     (tmp_path / "cfg.yaml").write_text("name: cfg\nnoise: {I: 1.0e-8}\n"
                                        "observers:\n  - {name: O1, sensor: two-spheres, initial_estimates: [[2, 0]]}\n")
     cal = calibrate(log, load_config(tmp_path / "cfg.yaml"), "two-spheres", ("gain", "offset"))
-    assert list(cal.to_frame()["quantity"]) == ["gain", "offset"]
+    assert list(cal.to_frame()["quantity"]) == ["gain", "offset", "calibrated_free_value"]
     emap = error_map("two-spheres", "point-charge", dict(scenario.params), dict(scenario.noise), (1.0, 8.0), (0.0,))
     assert len(emap.to_frame()) == 2
 

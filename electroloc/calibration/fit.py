@@ -378,9 +378,10 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
         free_value=tuple(float(v) for v in gain * free_model + offset),
         residuals=resid / sigma, t=log.t[rows], d=d,
     )
+    free_se: tuple[float, ...]
     if "offset" not in fit and far_field:
         # The offset was set so that the calibrated free value is the far-field mean: its error is the mean's.
-        free_se = tuple(far_field["free_se"])
+        free_se = tuple(float(v) for v in far_field["free_se"])
     else:
         free_se = tuple(math.sqrt(v) for v in result.free_value_variance(model))
     return dataclasses.replace(result, free_value_se=free_se)
