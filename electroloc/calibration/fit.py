@@ -354,7 +354,7 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
     wall_model = np.asarray(bound_fit.measure(d, alpha), dtype=np.float64) - free_model
     j = channels.index(model.detection)
     far = np.abs(wall_model[:, j]) < 0.1 * sigma[j]
-    far_field = None
+    far_field: dict[str, Any] | None = None
     if far.sum() >= 10:
         correction = (gain * wall_model[far]).mean(axis=0)
         mean = y[far].mean(axis=0) - correction
