@@ -285,6 +285,11 @@ def test_a_calibration_for_another_sensor_or_parameter_set_is_refused(files, tmp
     (lambda d: d.update(electroloc_calibration=7), "electroloc_calibration"),
     (lambda d: d.update(fitted=["gain", "colour"]), "fitted"),
     (lambda d: d.update(extra=1), "extra"),
+    (lambda d: d["covariance"].update(matrix=[[1.0, 2.0], [2.0, 1.0]]), "covariance.matrix"),
+    (lambda d: d["covariance"].update(matrix=[[1.0, 0.0]]), "covariance.matrix"),
+    (lambda d: d["covariance"].update(unknowns=["gain[I]", "colour"]), "covariance.unknowns"),
+    (lambda d: d["free_value"]["se"].update(I=-1.0), "free_value.se"),
+    (lambda d: d.update(electroloc_calibration=True), "electroloc_calibration"),
 ])
 def test_a_malformed_calibration_file_is_one_line_naming_the_key(files, tmp_path, edit, key):
     sc, cfg = files
@@ -374,25 +379,6 @@ def test_the_calibrated_free_values_variance_inflates_the_default_R_only(files, 
     config.write_text(CONFIG + "    calibration: cal.yaml\n")
     assert load_config(config).observers[0].R[0][0] == pytest.approx(noise**2, rel=1e-12)
     assert read_calibration(tmp_path / "cal.yaml").covariance is None
-
-
-@pytest.mark.parametrize("edit, key", [
-    (lambda d: d["covariance"].update(matrix=[[1.0, 2.0], [2.0, 1.0]]), "covariance.matrix"),
-    (lambda d: d["covariance"].update(matrix=[[1.0, 0.0]]), "covariance.matrix"),
-    (lambda d: d["covariance"].update(unknowns=["gain[I]", "colour"]), "covariance.unknowns"),
-    (lambda d: d["free_value"]["se"].update(I=-1.0), "free_value.se"),
-    (lambda d: d.update(electroloc_calibration=True), "electroloc_calibration"),
-])
-def test_a_malformed_covariance_is_one_line_naming_the_key(files, tmp_path, edit, key):
-    sc, cfg = files
-    cal = calibrate(electroloc.simulate(sc).log("two-spheres"), cfg, "two-spheres")
-    path = write_calibration(cal, tmp_path / "cal.yaml")
-    doc = yaml.safe_load(path.read_text())
-    edit(doc)
-    path.write_text(yaml.safe_dump(doc))
-    with pytest.raises(ScenarioError) as info:
-        read_calibration(path)
-    assert info.value.key == key and "\n" not in str(info.value)
 
 
 def test_the_far_field_value_takes_out_the_walls_remaining_signal(tmp_path):
