@@ -286,13 +286,15 @@ def sensors(check: bool) -> None:
 
 
 @main.command()
-def schema() -> None:
+@click.option("--config", "config", is_flag=True,
+              help="The schema of an observer configuration (estimate, calibrate; its log: block included) instead.")
+def schema(config: bool = False) -> None:
     """Print the JSON Schema of scenario files (from the same declarations as the validation)."""
     import json
 
     from .scenario import json_schema
 
-    click.echo(json.dumps(json_schema(), indent=2))
+    click.echo(json.dumps(json_schema("config" if config else "scenario"), indent=2))
 
 
 @main.command()
@@ -530,17 +532,13 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     claim = click.get_current_context().meta.get(_CLAIM)
     if claim is not None:
         claim.add_inputs(inputs[2:])
-    first = next(o for o in cfg.observers if o.sensor == sensor)
-    free = None
-    if model.supports("symbolic") and first.free_value == "model":
-        free = float(first.bound_sensor().free_values()[model.channels.index(model.detection)])
     from .logs import log_size
     from .resources import estimate_log
 
-    size = log_size(log)
+    size = log_size(log, cfg.log_format)
     _sized(estimate_log(log, found=size))
-    recorded = _read_pinned_log(log, lambda path: read_log(path, sensor, model.channels, free, model.detection,
-                                                           sized=size))
+    # The API's path: the configuration's log: block, and every plausibility check against it.
+    recorded = _read_pinned_log(log, lambda path: read_log(path, sensor, model.channels, config=cfg, sized=size))
     _progress(f"read {log}: {describe(recorded)}")
     from .resources import estimate_estimate
 
@@ -555,14 +553,16 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
 @click.argument("log", type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--config", "config", required=True, type=click.Path(dir_okay=False, path_type=Path),
               help="Observer configuration giving the sensor's nominal parameters and noise (docs/calibration.md).")
-@click.option("--sensor", required=True, metavar="NAME", help="The sensor model to calibrate.")
+@click.option("--sensor", default=None, metavar="NAME",
+              help="The sensor model to calibrate; needed only when the configuration's observers use more than one "
+                   "(or none).")
 @click.option("--fit", "fit", default="gain,offset", show_default=True, metavar="LIST",
               help="Comma-separated unknowns: gain, offset (per channel), conductivity, radius, spacing.")
 @out_option
 @force_option
 @figure_format_option
 @_with_table_progress
-def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: bool,
+def calibrate(log: Path, config: Path, sensor: str | None, fit: str, out: Path, force: bool,
               figure_format: str = "png") -> None:
     """Fit a sensor's calibration from a log with known geometry (truth columns d, alpha).
 
@@ -579,10 +579,18 @@ def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: 
     from .outputs import write_calibration_outputs
     from .plugins import load_sensor
     from .provenance import InputFile
-    from .scenario import load_config
+    from .scenario import config_sensors, load_config
 
     inputs = [InputFile(log, "log", "log"), InputFile(config, "config", "config")]
     _claim_out(out, force, (), inputs)
+    if sensor is None:
+        named = config_sensors(config)
+        if len(named) != 1:
+            raise ElectrolocError(f"--sensor: {config}'s observers use {', '.join(named)}; say which one to calibrate"
+                                  if named else f"--sensor: {config} has no observer to name the sensor; say which "
+                                                "one to calibrate (electroloc sensors lists them)")
+        sensor = named[0]
+        _progress(f"calibrating {sensor}, the sensor of {config}'s observers")
     try:
         model = load_sensor(sensor)
     except ElectrolocError as exc:
@@ -592,9 +600,9 @@ def calibrate(log: Path, config: Path, sensor: str, fit: str, out: Path, force: 
     from .logs import log_size
     from .resources import estimate_log
 
-    size = log_size(log)
+    size = log_size(log, cfg.log_format)
     _sized(estimate_log(log, found=size))
-    recorded = _read_pinned_log(log, lambda path: read_log(path, sensor, model.channels, sized=size))
+    recorded = _read_pinned_log(log, lambda path: read_log(path, sensor, model.channels, config=cfg, sized=size))
     result = run(recorded, cfg, sensor, quantities)
     for row in result.to_frame().itertuples(index=False):
         _progress(f"  {row.quantity}{f'[{row.channel}]' if row.channel else ''} = {row.value:.6g} "

@@ -22,7 +22,7 @@ import numpy as np
 
 from . import metrics
 from .errors import ElectrolocError, PluginError, ScenarioError
-from .logs import Log
+from .logs import Log, check_log
 from .motion import StepInputs, wrap_angle
 from .observers.base import FilterProblem, FilterResult, run_filter
 from .plugins import OBSERVER_GROUP, load
@@ -206,12 +206,16 @@ def estimate(
     Raises
     ------
     ScenarioError
-        No observer uses the log's sensor.
+        No observer uses the log's sensor, or a log read from a file fails a
+        plausibility check (:func:`electroloc.logs.check_log`: a unit read
+        wrong), whichever way it was read.
     """
     wanted = None if names is None else set(names)
     specs = [s for s in config.observers if s.sensor == log.sensor and (wanted is None or s.name in wanted)]
     if not specs:
         raise ScenarioError(config.path, "observers", f"no observer uses the log's sensor '{log.sensor}'")
+    if log.path is not None:  # a recorded log, however it was read: the same checks as the command's
+        check_log(log, config)
     runs = {}
     warnings: list[str] = []
     for gap_index, length in log.gaps()[:3]:

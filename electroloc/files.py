@@ -225,8 +225,8 @@ def refuse_compressed(file: str, head: bytes, what: str = "table", error: Refusa
 
 
 def csv_columns(line: bytes, file: str, max_columns: int, max_chars: int, what: str = "table",
-                error: Refusal | None = None) -> list[str]:
-    """The column names of a CSV header ``line`` (split at commas, stripped), in linear time.
+                error: Refusal | None = None, *, delimiter: bytes = b",", unique: bool = True) -> list[str]:
+    """The column names of a CSV header ``line`` (split at ``delimiter``, stripped), in linear time.
 
     Parameters
     ----------
@@ -235,6 +235,10 @@ def csv_columns(line: bytes, file: str, max_columns: int, max_chars: int, what: 
         ``max_chars + 1`` bytes of it).
     max_columns, max_chars : int
         Caps on the columns and the line's length.
+    delimiter : bytes
+        One byte: ``,`` (the default), ``;`` or a tab.
+    unique : bool
+        Refuse a name given twice (a header's names; not a units row's cells).
 
     Raises
     ------
@@ -245,15 +249,17 @@ def csv_columns(line: bytes, file: str, max_columns: int, max_chars: int, what: 
     if len(line) > max_chars:
         raise error(file, None, f"the header line is longer than {max_chars} characters; a {what} has at most "
                           f"{max_columns} columns")
-    n = line.count(b",") + 1
+    if len(delimiter) != 1 or delimiter in b'"\r\n':
+        raise ValueError(f"csv_columns: delimiter must be one byte, not a quote or a line end: {delimiter!r}")
+    n = line.count(delimiter) + 1
     if n > max_columns:
         raise error(file, None, f"the header line has {n} columns; a {what} has at most {max_columns}")
     try:
-        names = [c.strip() for c in line.decode("utf-8").rstrip("\r").split(",")]
+        names = [c.strip() for c in line.decode("utf-8").rstrip("\r").split(delimiter.decode("ascii"))]
     except UnicodeDecodeError:
         raise error(file, None, "the header line is not UTF-8 text") from None
     seen: set[str] = set()
-    for name in names:
+    for name in names if unique else ():
         if name in seen:
             raise error(file, f"column {_safe_name(name)}", "is named twice in the header")
         seen.add(name)

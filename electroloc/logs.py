@@ -28,22 +28,27 @@ column):
 
 from __future__ import annotations
 
+import datetime
 import hashlib
 import io
 import math
 import re
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from .errors import ScenarioError
+from .errors import ElectrolocError, ScenarioError
 from .files import MAGIC_BYTES, csv_columns, open_regular, read_limited, refuse_compressed
+from .scenario.build import ISO_TIME
+from .scenario.model import LogFormat
 
-__all__ = ["LOG_VERSION", "Log", "LogSize", "check_scale", "csv_head", "describe", "log_header", "log_size",
-           "read_log", "write_log"]
+_MICROSECOND = datetime.timedelta(microseconds=1)
+
+__all__ = ["LOG_VERSION", "PLAUSIBILITY", "Log", "LogSize", "Plausible", "check_log", "check_scale", "csv_head",
+           "describe", "expected_free_value", "log_header", "log_size", "read_log", "write_log"]
 
 LOG_VERSION = 1
 #: The largest log file read.
@@ -169,40 +174,184 @@ def _parse_header(line: str) -> dict[str, Any]:
     return out
 
 
-def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value: float | None = None,
-             detection: str | None = None, sized: LogSize | None = None) -> Log:
-    """Read and validate a log file for a sensor with ``channels``.
+@dataclass(frozen=True)
+class Plausible:
+    """One plausibility threshold of a log, with why it holds (docs/logs.md, "Plausibility checks")."""
+
+    name: str
+    value: float
+    unit: str
+    rule: str
+    reason: str
+
+
+#: Every plausibility threshold a log is checked against before any work, in one place with its reason.
+PLAUSIBILITY: dict[str, Plausible] = {p.name: p for p in (
+    Plausible("max_step", 1.0, "s", "the median time step is under 1 s",
+              "electric-sense observers sample at tens of Hz (the paper's scenarios at 100 Hz, the aquarium bench "
+              "at 50 Hz); a time column in ms read as s turns a 20 ms step into 20 s"),
+    Plausible("max_travel", 1.0, "sensor lengths", "the distance covered in a median step (median |V| times the "
+              "median step) is at most the sensor's length (`spacing`)",
+              "the wall's signal changes over about a sensor's length: a robot that moves farther than that "
+              "between two samples cannot be followed by a filter; ms read as s at 0.5 m/s gives 10 m per step"),
+    Plausible("max_speed", 10.0, "m/s", "|V| is at most 10 m/s",
+              "underwater robots move at up to a few m/s; a speed in cm/s or mm/s read as m/s is 100 or 1000 times "
+              "too large"),
+    Plausible("max_yaw_rate", 2 * math.pi, "rad/s", "|psi_dot| is at most 2 pi rad/s (one turn a second)",
+              "a yaw rate in deg/s read as rad/s is 57 times too large: 15 deg/s, a brisk turn, reads as 15 rad/s"),
+    Plausible("max_angle", 2 * math.pi, "rad", "the truth |alpha| is at most 2 pi rad",
+              "an angle in deg read as rad exceeds 2 pi as soon as it exceeds 6.3 deg"),
+    Plausible("max_current_ratio", 30.0, "1", "the detection channel's median |value| is within a factor 30 of "
+              "the model's free value",
+              "the wall changes the current by far less (about 15 % at a gap of half a sphere radius) and a "
+              "calibration's gain by a few %; mA read as A is 1000 times off"),
+)}
+
+#: What a time cell in ISO 8601 looks like (2024-05-01T12:00:00.020Z), to say how to read it.
+_ISO = re.compile(r"^\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}(:\d{2}(\.\d+)?)?(Z|[+-]\d{2}:?\d{2})?$")
+#: Other names labs give electroloc's columns (compared without case, units in brackets, or punctuation).
+_ALIASES = {"t": ("t", "time", "times", "timestamp", "zeit", "temps", "clock"),
+            "V": ("v", "speed", "velocity", "vel", "u", "surge", "forwardspeed"),
+            "psi_dot": ("psidot", "yawrate", "yaw", "r", "omega", "w", "turnrate", "gyroz", "headingrate"),
+            "d": ("d", "distance", "dist", "gap", "range", "walldistance"),
+            "alpha": ("alpha", "angle", "a", "heading", "incidence")}
+
+
+def _plain(name: str) -> str:
+    """``name`` lower case, without a unit in brackets and without punctuation: ``Yaw rate (deg/s)`` -> ``yawrate``."""
+    return re.sub(r"[^a-z0-9]", "", re.sub(r"[(\[{].*?[)\]}]", "", name.lower()))
+
+
+def _resembling(name: str, candidates: Sequence[str]) -> str | None:
+    """The candidate column that most resembles electroloc's ``name`` (or a known alias of it), if any does."""
+    import difflib
+
+    aliases = _ALIASES.get(name, (_plain(name), "current" if name == "I" else _plain(name)))
+    best, score = None, 0.0
+    for c in candidates:
+        plain = _plain(c)
+        if not plain or not _printable(c):
+            continue
+        s = max(1.0 if plain == a else difflib.SequenceMatcher(None, plain, a).ratio() for a in aliases)
+        if s > score:
+            best, score = c, s
+    return best if score >= 0.8 else None
+
+
+def _printable(name: str) -> bool:
+    return 0 < len(name) <= 60 and name.isprintable() and "'" not in name and '"' not in name
+
+
+def _shown_column(name: str, i: int) -> str:
+    """A file's column name as messages show it: quoted if printable, else by its position."""
+    return f"'{name}'" if _printable(name) else f"number {i + 1}"
+
+
+def _mapping_hint(fmt: LogFormat | None, what: str) -> str:
+    """Where ``what`` (``units: {t: ms}``) goes: the configuration's log: block, or how to get one."""
+    if fmt is not None and fmt.source:
+        return f'add "{what}" to the log: block of {fmt.source}'
+    return (f'convert it, or read the log with a configuration (read_log(path, config=...)) whose log: block says '
+            f'"{what}"')
+
+
+def _for_config(config, sensor, channels, free_value, detection):
+    """The sensor, channels, free value and detection channel a configuration gives a log."""
+    from .plugins import load_sensor
+
+    if sensor is None:
+        sensors = list(config.sensors)
+        if len(sensors) != 1:
+            raise ScenarioError(config.path, "observers",
+                                (f"its observers use {', '.join(sensors)}; say which sensor the log holds (sensor=)"
+                                 if sensors else "has no observer: say which sensor the log holds (sensor=)"))
+        sensor = sensors[0]
+    model = load_sensor(sensor)
+    channels = model.channels if channels is None else channels
+    detection = model.detection if detection is None else detection
+    if free_value is None:
+        free_value = expected_free_value(config, sensor)
+    return sensor, tuple(channels), free_value, detection
+
+
+def expected_free_value(config, sensor: str) -> float | None:
+    """The far-field value (A) of ``sensor``'s detection channel that a log's currents are checked against.
+
+    That of the first observer on ``sensor``: its model's through its
+    calibration (a symbolic model with ``free_value: model``) or the value
+    it is given; without an observer (a calibration's configuration), the
+    symbolic model's at the configuration's nominal parameters. None when
+    none is known (a tabulated model).
+    """
+    from .plugins import load_sensor
+
+    model = load_sensor(sensor)
+    spec = next((o for o in config.observers if o.sensor == sensor), None)
+    if spec is not None:
+        if spec.free_value == "given" and model.detection in spec.given_free:
+            return float(spec.given_free[model.detection])
+        if spec.free_value == "model" and model.supports("symbolic"):
+            return float(spec.bound_sensor().free_values()[model.channels.index(model.detection)])
+        return None
+    if model.supports("symbolic"):
+        bound = model.bind(model.check_params(config.sensor_params(sensor)))
+        return float(bound.free_values()[model.channels.index(model.detection)])
+    return None
+
+
+def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str] | None = None,
+             free_value: float | None = None, detection: str | None = None, sized: LogSize | None = None, *,
+             config: Any = None) -> Log:
+    """Read, convert and check a log file: the one path of ``electroloc estimate``, ``calibrate`` and the API.
 
     Parameters
     ----------
     path : path
-        A CSV file (or Parquet, ``.parquet``) in the log format.
-    sensor : str
+        A CSV file (or Parquet, ``.parquet``) in the log format, or in a
+        lab's own format that the configuration's ``log:`` block describes.
+    sensor : str, optional
         The sensor whose channels the observers read (a simulated log's
         header names the sensor it was made for; any sensor with these
-        channels may read it).
-    channels : sequence of str
-        The sensor's channels; every one must be a column.
+        channels may read it). Default: the configuration's one sensor.
+    channels : sequence of str, optional
+        The sensor's channels; every one must be a column. Default: the
+        sensor's.
     free_value : float, optional
         The model's far-field value of the ``detection`` channel (A), for the
-        unit check.
+        unit check. Default: the configuration's (:func:`expected_free_value`).
     detection : str, optional
         The detection channel.
     sized : LogSize, optional
         What :func:`log_size` found for the memory check: a file that is no
         longer the one sized is refused.
+    config : Scenario, optional
+        The observer configuration (:func:`electroloc.load_config`): its
+        ``log:`` block says how the file is written, and every plausibility
+        check (:data:`PLAUSIBILITY`) is made against it. Without it, the log
+        must be in electroloc's own format, and the checks that need the
+        sensor's length are not made.
 
     Raises
     ------
     ScenarioError
-        One line naming the file, the line and the column.
+        One line naming the file, the line and the column, with the fix.
     """
+    if config is not None:
+        sensor, channels, free_value, detection = _for_config(config, sensor, channels, free_value, detection)
+    elif sensor is None or channels is None:
+        raise TypeError("read_log: give config= (an observer configuration), or sensor and channels")
+    fmt: LogFormat = config.log_format if config is not None else LogFormat()
+    channels = tuple(channels)
     file = str(path)
     p = Path(path)
     header: dict[str, Any] = {}
     skip = 0
+    start = 0
     data = b""
-    if p.suffix.lower() == ".parquet":
+    units_cells: list[str] | None = None
+    delimiter = fmt.delimiter
+    parquet = p.suffix.lower() == ".parquet"
+    if parquet:
         with open_regular(p, "log") as fh:
             _same_as_sized(fh, file, sized)
             table, header = _read_parquet(fh, file)
@@ -213,16 +362,19 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
             data = read_limited(fh, MAX_LOG_BYTES, file, "log", "split the log")
         digest = hashlib.sha256(data).hexdigest()
         refuse_compressed(file, data[:MAGIC_BYTES], "log")
-        comment, start, skip = csv_head(data, file)
+        comment, start, skip = csv_head(data, file, delimiter=delimiter, comment=fmt.comment)
         if comment is not None:
             header = _parse_header(comment)
+        if fmt.units_row:
+            units_cells = _units_row(data, start, skip, file, delimiter)
         import pandas as pd
 
         buffer = io.BytesIO(data)
         buffer.seek(start)  # pandas reads from here: the header line it parses is the one checked
         try:
             table = pd.read_csv(buffer, dtype=str, keep_default_na=False, skipinitialspace=True, compression=None,
-                                encoding="utf-8")
+                                encoding="utf-8", sep=delimiter, comment=fmt.comment or None,
+                                skiprows=[1] if fmt.units_row else None)
         except MemoryError:
             raise
         except pd.errors.ParserError as exc:
@@ -237,35 +389,30 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
         except Exception:  # noqa: BLE001 - never echo the content
             raise ScenarioError(file, None, "cannot read it as a CSV table with a header line") from None
         del buffer
-    version = str(header.get("v", header.get("version_tag", "")))
     if header and header.get("_version") not in (None, f"v{LOG_VERSION}"):
         raise ScenarioError(file, "header", f"log format {header['_version'][:10]} is not the one this electroloc "
                                             f"reads (v{LOG_VERSION})")
-    del version
     columns = [str(c).strip() for c in table.columns]
-    allowed = ["t", "V", "psi_dot", *channels, "d", "alpha"]
-    for i, c in enumerate(columns):
-        if c not in allowed:
-            name = c if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,30}", c) else f"number {i + 1}"
-            raise ScenarioError(file, f"column {name}", f"is not a column of a '{sensor}' log; expected t, V, "
-                                                        f"psi_dot, {', '.join(channels)} and optionally d, alpha")
-    for c in ("t", "V", "psi_dot", *channels):
-        if c not in columns:
-            raise ScenarioError(file, f"column {c}", f"missing; a '{sensor}' log needs t, V, psi_dot, "
-                                                     f"{', '.join(channels)}")
-    if ("d" in columns) != ("alpha" in columns):
-        raise ScenarioError(file, "column d" if "d" not in columns else "column alpha",
-                            "missing: the truth columns d and alpha go together")
+    index = _column_index(file, columns, sensor, channels, fmt)
+
+    def where(name: str) -> str:
+        """``column t``, or for a mapped one ``column t ('Time (ms)')``."""
+        mapped = fmt.file_column(name)
+        return f"column {name}" if mapped == name else f"column {name} ({_shown_column(mapped, index[name])})"
+
     def line_of(i: int) -> str:
-        """Where data row ``i`` is (called once, for the error): its file line (pandas skips blank lines, a
-        message must not), or in a Parquet table its row, from 1."""
-        if p.suffix.lower() == ".parquet":
+        """Where data row ``i`` is (called once, for the error): its file line (pandas skips blank and comment
+        lines and the units row, a message must not), or in a Parquet table its row, from 1."""
+        if parquet:
             return f"row {i + 1}"
         rows, number, at = -1, skip + 1, start  # the header line is file line skip + 1
+        mark = fmt.comment.encode() if fmt.comment else None
         while at < len(data):
             end = data.find(b"\n", at)
             end = len(data) if end < 0 else end
-            if data[at:end].strip():
+            line = data[at:end]
+            if line.strip() and not (mark and line.lstrip().startswith(mark)) \
+                    and not (fmt.units_row and number == skip + 2):
                 rows += 1
                 if rows == i + 1:
                     return f"line {number}"
@@ -275,41 +422,60 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
     n = len(table)
     if n < 2:
         raise ScenarioError(file, None, "needs at least two rows of samples")
+    if units_cells is not None:
+        _check_units_row(file, f"line {skip + 2}", units_cells, index, fmt, where)
+    missing_texts = {m.lower() for m in fmt.missing}
 
-    def column(c: str, allow_nan: bool) -> np.ndarray:
-        raw = table.iloc[:, columns.index(c)].astype(str).str.strip()
-        empty = ((raw == "") | (raw.str.lower() == "nan")).to_numpy()
-        values = parse_floats(raw.where(~empty, "nan").to_numpy(dtype=object))
+    def cells(name: str):
+        raw = table.iloc[:, index[name]].astype(str).str.strip()
+        lower = raw.str.lower()
+        empty = ((raw == "") | (lower == "nan") | lower.isin(missing_texts)).to_numpy()
+        return raw, empty
+
+    def column(name: str, allow_nan: bool) -> np.ndarray:
+        raw, empty = cells(name)
         if empty.any() and not allow_nan:
             i = int(np.flatnonzero(empty)[0])
-            raise ScenarioError(file, f"{line_of(i)}, column {c}",
-                                "is empty or NaN; t, V, psi_dot and the truth columns d, alpha must be finite "
-                                "numbers (only a channel may be missing)")
+            cell = str(raw.iloc[i])
+            what = "is empty or NaN" if cell.lower() in ("", "nan") else f"is '{cell}', a missing value"
+            raise ScenarioError(file, f"{line_of(i)}, {where(name)}",
+                                f"{what}; t, V, psi_dot and the truth columns d, alpha must be finite numbers (only "
+                                "a channel may be missing)")
+        values = parse_floats(raw.where(~empty, "nan").to_numpy(dtype=object))
         bad = (np.isnan(values) & ~empty) | np.isinf(values)
         if bad.any():
             i = int(np.flatnonzero(bad)[0])
             what = "must be finite" if np.isinf(values[i]) else "is not a number"
-            raise ScenarioError(file, f"{line_of(i)}, column {c}", what)
-        return values
+            if name == "t" and _ISO.match(str(raw.iloc[i])):
+                what = (f"is an ISO 8601 timestamp, not a number of {fmt.units.get('t', 's')}; "
+                        + _mapping_hint(fmt, "units: {t: iso8601}"))
+            elif fmt.delimiter != "," and "," in str(raw.iloc[i]) and not any(ch.isalpha() for ch in str(raw.iloc[i])):
+                what += " (a decimal comma? write numbers with a decimal point)"
+            raise ScenarioError(file, f"{line_of(i)}, {where(name)}", what)
+        factor = fmt.factors.get(name, 1.0)
+        return values * factor if factor != 1.0 else values
 
-    t = column("t", False)
+    if fmt.units.get("t") == ISO_TIME:
+        raw, empty = cells("t")
+        if empty.any():
+            i = int(np.flatnonzero(empty)[0])
+            raise ScenarioError(file, f"{line_of(i)}, {where('t')}", "is empty or missing; every sample needs a time")
+        t = _iso_seconds(raw.to_numpy(dtype=object), lambda i: f"{line_of(i)}, {where('t')}", file)
+    else:
+        t = column("t", False)
     steps = np.diff(t)
     if np.any(steps <= 0):
         i = int(np.flatnonzero(steps <= 0)[0]) + 1
         what = "repeats the time before it" if steps[i - 1] == 0 else "goes back in time"
-        raise ScenarioError(file, f"{line_of(i)}, column t", f"{what} (t = {t[i]:g} s after {t[i - 1]:g} s); "
-                                                                     "times must be strictly increasing")
+        raise ScenarioError(file, f"{line_of(i)}, {where('t')}", f"{what} (t = {t[i]:g} s after {t[i - 1]:g} s); "
+                                                                 "times must be strictly increasing")
     V = column("V", False)
     w = column("psi_dot", False)
-    if np.abs(V).max() > 100 or np.abs(w).max() > 100:
-        c = "V" if np.abs(V).max() > 100 else "psi_dot"
-        i = int(np.argmax(np.abs(V if c == "V" else w) > 100))
-        raise ScenarioError(file, f"{line_of(i)}, column {c}", "exceeds 100 (m/s or rad/s); check its unit")
     y = np.stack([column(c, True) for c in channels], axis=-1)
     if np.isnan(y).all():
         raise ScenarioError(file, None, "has no measurement: every channel cell is empty")
     d = alpha = None
-    if "d" in columns:
+    if "d" in index:
         d, alpha = column("d", False), column("alpha", False)
     free = None
     if "free" in header:
@@ -318,11 +484,211 @@ def read_log(path: str | Path, sensor: str, channels: Sequence[str], free_value:
             free = np.array([float(pairs[c]) for c in channels])
         except (KeyError, ValueError):
             raise ScenarioError(file, "header", "the free values in the header line are malformed") from None
-    log = Log(sensor, tuple(channels), t, V, w, y, d, alpha, free, file,
+    log = Log(sensor, channels, t, V, w, y, d, alpha, free, file,
               {k: v for k, v in header.items() if k in ("truth_model", "distribution", "version")}, digest)
-    if free_value is not None and detection is not None:
-        check_scale(log, detection, free_value)
+    spacing = float(config.params["spacing"]) if config is not None else None
+    check_log(log, spacing=spacing, detection=detection, free_value=free_value, log_format=fmt, line_of=line_of,
+              where=where)
     return log
+
+
+def _column_index(file: str, columns: list[str], sensor: str, channels: Sequence[str],
+                  fmt: LogFormat) -> dict[str, int]:
+    """electroloc's column name -> its position in the file, through the log: block's ``columns``."""
+    names = ["t", "V", "psi_dot", *channels, "d", "alpha"]
+    index: dict[str, int] = {}
+    for name in names:
+        mapped = fmt.file_column(name)
+        if mapped in columns:
+            index[name] = columns.index(mapped)
+        elif name in fmt.columns:
+            import difflib
+
+            close = difflib.get_close_matches(mapped, [c for c in columns if _printable(c)], n=1, cutoff=0.6)
+            hint = f"; did you mean '{close[0]}'?" if close else ""
+            raise ScenarioError(file, f"column {name}", f"the log: block of {fmt.source} maps it to '{mapped}', "
+                                                        f"which is not in the file's header{hint}")
+    used = set(index.values())
+    others = [c for i, c in enumerate(columns) if i not in used]
+    required = ["t", "V", "psi_dot", *channels]
+    for name in required:
+        if name not in index:
+            close = _resembling(name, others)
+            if close is not None:
+                raise ScenarioError(file, f"column {name}",
+                                    f"missing; did you mean '{close}'? map it with "
+                                    f'log: {{columns: {{{name}: "{close}"}}}}'
+                                    + (f" in {fmt.source}" if fmt.source else " in the observer configuration"))
+    for i, c in enumerate(columns):
+        if i not in used:
+            name = c if re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]{0,30}", c) else f"number {i + 1}"
+            raise ScenarioError(file, f"column {name}", f"is not a column of a '{sensor}' log; expected t, V, "
+                                                        f"psi_dot, {', '.join(channels)} and optionally d, alpha "
+                                                        "(a lab's own names: map them in the configuration's "
+                                                        "log: block, docs/logs.md)")
+    for c in required:
+        if c not in index:
+            raise ScenarioError(file, f"column {c}", f"missing; a '{sensor}' log needs t, V, psi_dot, "
+                                                     f"{', '.join(channels)}")
+    if ("d" in index) != ("alpha" in index):
+        raise ScenarioError(file, "column d" if "d" not in index else "column alpha",
+                            "missing: the truth columns d and alpha go together")
+    return index
+
+
+def _units_row(data: bytes, start: int, skip: int, file: str, delimiter: str) -> list[str]:
+    """The cells of the units row, the line after the header (bounded as the header is)."""
+    header_end = data.find(b"\n", start)
+    if header_end < 0:
+        raise ScenarioError(file, f"line {skip + 2}", "missing: the log: block says units_row: true, and the file "
+                                                      "ends after its header")
+    end = data.find(b"\n", header_end + 1, header_end + 2 + MAX_HEADER_CHARS)
+    if end < 0:
+        end = len(data)
+        if end - header_end - 1 > MAX_HEADER_CHARS:
+            raise ScenarioError(file, f"line {skip + 2}", f"the units row is longer than {MAX_HEADER_CHARS} "
+                                                          "characters")
+    line = data[header_end + 1:end]
+    if b'"' in line:
+        raise ScenarioError(file, f"line {skip + 2}", "the units row holds a quote; units are plain words")
+    return csv_columns(line, file, MAX_LOG_COLUMNS, MAX_HEADER_CHARS, "log's units row",
+                       delimiter=delimiter.encode(), unique=False)
+
+
+def _check_units_row(file: str, line: str, cells: list[str], index: Mapping[str, int], fmt: LogFormat,
+                     where: Callable[[str], str]) -> None:
+    """Each units-row cell that names a unit must be the one the log: block gives its column (SI by default)."""
+    from .scenario.build import log_column_unit
+    from .scenario.quantities import UNITS
+
+    for name, i in index.items():
+        if i >= len(cells):
+            continue
+        written = cells[i].strip().strip("()[]{}").strip()
+        if not written:
+            continue
+        si = log_column_unit(name)
+        declared = fmt.units.get(name, si)
+        if written == declared:
+            continue
+        if written in UNITS[si] or (name == "t" and written == ISO_TIME):
+            said = "it says" if name in fmt.units else "the default is"
+            raise ScenarioError(file, f"{line}, {where(name)}",
+                                f"the units row says '{written}', but the log: block gives {declared} ({said}); "
+                                + (f'set "units: {{{name}: {written}}}" in the log: block of {fmt.source}'
+                                   if fmt.source else f'give "units: {{{name}: {written}}}" in a log: block'))
+        other = next((u for u, table in UNITS.items() if written in table), None)
+        if other is not None and other != si:
+            raise ScenarioError(file, f"{line}, {where(name)}",
+                                f"the units row says '{written}', a unit of {other}, for a column in {si}: is the "
+                                "column mapped to the right one of the file's?")
+
+
+def _iso_seconds(cells: np.ndarray, at: Callable[[int], str], file: str) -> np.ndarray:
+    """Seconds from the first sample of ISO 8601 timestamps, all with a UTC offset or all without."""
+    times = []
+    aware = None
+    for i, c in enumerate(cells):
+        text = str(c).strip()
+        try:
+            if len(text) > 40 or not _ISO.match(text):
+                raise ValueError
+            value = datetime.datetime.fromisoformat(text)
+        except ValueError:
+            raise ScenarioError(file, at(i), "is not an ISO 8601 timestamp (e.g. 2024-05-01T12:00:00.020, with an "
+                                             "optional Z or +02:00), as the log: block's units: {t: iso8601} says") \
+                from None
+        has_zone = value.tzinfo is not None
+        if aware is None:
+            aware = has_zone
+        elif has_zone != aware:
+            raise ScenarioError(file, at(i), "mixes timestamps with and without a UTC offset; give every one, or "
+                                             "none")
+        times.append(value.astimezone(datetime.UTC).replace(tzinfo=None) if has_zone else value)
+    first = times[0]
+    # Whole microseconds, then seconds: exact to the microsecond, whatever the clock's date.
+    return np.array([(v - first) // _MICROSECOND for v in times], dtype=np.float64) * 1e-6
+
+
+def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacing: float | None = None,
+              detection: str | None = None, free_value: float | None = None, log_format: LogFormat | None = None,
+              line_of: Callable[[int], str] | None = None, where: Callable[[str], str] | None = None) -> None:
+    """Refuse a log whose numbers are implausible for the robot (a unit read wrong), before any work.
+
+    Every threshold is in :data:`PLAUSIBILITY`, with its reason. ``estimate``
+    and ``calibrate`` (the commands and the functions) call it on every log
+    read from a file, so that a log read without its configuration is
+    checked all the same.
+
+    Parameters
+    ----------
+    log : Log
+    config : Scenario, optional
+        Gives the sensor's length (``spacing``), the free value and the
+        ``log:`` block the hints name, where the keywords do not.
+    line_of, where : callable, optional
+        A row's file line and a column's name in messages (default: ``row
+        N`` and ``column NAME``).
+
+    Raises
+    ------
+    ScenarioError
+        One line naming the file, the line (where one sample is at fault),
+        the column, the likely unit and the ``log:`` line that fixes it.
+    """
+    if config is not None:
+        spacing = float(config.params["spacing"]) if spacing is None else spacing
+        log_format = config.log_format if log_format is None else log_format
+        if free_value is None:
+            from .plugins import load_sensor
+
+            name = sensor or log.sensor
+            try:
+                free_value = expected_free_value(config, name)
+            except ElectrolocError:
+                free_value = None
+            detection = detection or load_sensor(name).detection
+    fmt = log_format
+    line_of = line_of or (lambda i: f"row {i + 1}")
+    where = where or (lambda name: f"column {name}")
+    file = log.path
+    limits = PLAUSIBILITY
+    declared = fmt.units if fmt is not None else {}
+
+    def fix(name: str, unit: str) -> str:
+        return _mapping_hint(fmt, f"units: {{{name}: {unit}}}")
+
+    if log.n_samples >= 2:
+        step = float(np.median(np.diff(log.t)))
+        speed = float(np.median(np.abs(log.V)))
+        suspect_ms = declared.get("t", "s") == "s"
+        if step >= limits["max_step"].value:
+            raise ScenarioError(file, where("t"), f"the median time step is {step:.4g} s; a log's is under "
+                                f"{limits['max_step'].value:g} s (tens of Hz)"
+                                + (f": is t in ms? {fix('t', 'ms')}" if suspect_ms else "; check its unit"))
+        if spacing is not None and speed * step > limits["max_travel"].value * spacing:
+            raise ScenarioError(file, where("t"), f"the robot moves {speed * step:.3g} m in a median step "
+                                f"({speed:.3g} m/s for {step:.4g} s), more than the sensor's length ({spacing:g} m): "
+                                "the times or the speed are in the wrong unit"
+                                + (f"; is t in ms? {fix('t', 'ms')}" if suspect_ms and step > 1e-3 else ""))
+    checks = (("V", np.abs(log.V), limits["max_speed"], "m/s", ("cm/s", "mm/s")),
+              ("psi_dot", np.abs(log.psi_dot), limits["max_yaw_rate"], "rad/s", ("deg/s",)))
+    if log.has_truth:
+        checks += (("alpha", np.abs(log.alpha), limits["max_angle"], "rad", ("deg",)),)  # type: ignore[assignment]
+    for name, values, limit, si, likely in checks:
+        flat = values.reshape(values.shape[0], -1).max(axis=1)
+        if flat.max() > limit.value:
+            i = int(np.argmax(flat > limit.value))
+            if name in declared and declared[name] != si:
+                hint = f"; check its unit (the log: block says {declared[name]})"
+            else:
+                hint = f": is it in {' or '.join(likely)}? {fix(name, likely[0])}"
+            raise ScenarioError(file, f"{line_of(i)}, {where(name)}",
+                                f"{flat[i]:.4g} {si} is implausible (a log's {limit.rule}){hint}")
+    if free_value is not None and detection is not None and detection in log.channels:
+        check_scale(log, detection, free_value, fmt, where(detection))
+
+
 
 
 def parse_floats(cells: np.ndarray) -> np.ndarray:
@@ -351,8 +717,8 @@ def parse_floats(cells: np.ndarray) -> np.ndarray:
     return np.array([one(c) for c in cells], dtype=np.float64)
 
 
-def csv_head(data: bytes, file: str, what: str = "log",
-             max_columns: int = MAX_LOG_COLUMNS) -> tuple[str | None, int, int]:
+def csv_head(data: bytes, file: str, what: str = "log", max_columns: int = MAX_LOG_COLUMNS, *,
+             delimiter: str = ",", comment: str = "") -> tuple[str | None, int, int]:
     """Find and check the header line of the CSV text ``data``, in linear time, before pandas sees it.
 
     Returns
@@ -364,6 +730,9 @@ def csv_head(data: bytes, file: str, what: str = "log",
     skip : int
         The file lines before it.
 
+    ``delimiter`` separates the names; a line starting with ``comment``
+    (one character, or "" for none) before the header is skipped.
+
     Raises
     ------
     ScenarioError
@@ -371,7 +740,8 @@ def csv_head(data: bytes, file: str, what: str = "log",
         ``max_columns`` columns, with a quote (a quoted name may span lines: pandas would read another
         header than the one checked) or naming a column twice.
     """
-    comment = None
+    first = None
+    mark = comment.encode("utf-8") if comment else b""
     at = skip = 0
     while True:
         end = data.find(b"\n", at, at + MAX_HEADER_CHARS + 1)
@@ -383,9 +753,11 @@ def csv_head(data: bytes, file: str, what: str = "log",
         line = data[at:end]
         if skip == 0 and line.startswith(b"#"):
             try:
-                comment = line.decode("utf-8")
+                first = line.decode("utf-8")
             except UnicodeDecodeError:
                 raise ScenarioError(file, None, "is not a UTF-8 text (CSV) file") from None
+        elif mark and line.lstrip().startswith(mark):
+            pass
         elif line.strip():
             break
         elif end >= len(data):
@@ -394,10 +766,14 @@ def csv_head(data: bytes, file: str, what: str = "log",
         if at > MAX_HEADER_CHARS:
             raise ScenarioError(file, None, f"has no header line in its first {MAX_HEADER_CHARS} characters")
     if b'"' in line:
-        raise ScenarioError(file, f"line {skip + 1}", "the header line holds a quote; column names are plain "
-                                                      "names separated by commas")
-    csv_columns(line, file, max_columns, MAX_HEADER_CHARS, what)
-    return comment, at, skip
+        names = _DELIMITER_NAMES.get(delimiter, delimiter)
+        raise ScenarioError(file, f"line {skip + 1}", f"the header line holds a quote; column names are plain names "
+                                                      f"separated by {names}")
+    csv_columns(line, file, max_columns, MAX_HEADER_CHARS, what, delimiter=delimiter.encode("utf-8"))
+    return first, at, skip
+
+
+_DELIMITER_NAMES = {",": "commas", ";": "semicolons", "\t": "tabs"}
 
 
 def _sha256(fh, block: int = 1 << 24) -> str:
@@ -640,8 +1016,11 @@ def _parquet_file(fh, file: str, size: int):
     return pf, rows * columns
 
 
-def log_size(path: str | Path) -> LogSize:
+def log_size(path: str | Path, log_format: LogFormat | None = None) -> LogSize:
     """The size of the log ``path`` for the memory check, read through the same checks as :func:`read_log`.
+
+    ``log_format`` (a configuration's ``log:`` block) gives the delimiter
+    and comment character the header is found with.
 
     Raises
     ------
@@ -658,9 +1037,11 @@ def log_size(path: str | Path) -> LogSize:
             return LogSize(size, _parquet_file(fh, file, size)[1], True, identity)
         head = fh.read(MAX_HEADER_CHARS * 4)
         refuse_compressed(file, head[:MAGIC_BYTES], "log")
-        _, start, _ = csv_head(head, file)  # all it reads is in head (it refuses a longer search)
+        fmt = log_format or LogFormat()
+        # All it reads is in head (it refuses a longer search).
+        _, start, _ = csv_head(head, file, delimiter=fmt.delimiter, comment=fmt.comment)
         line_end = head.find(b"\n", start)
-        columns = head.count(b",", start, line_end if line_end >= 0 else len(head)) + 1
+        columns = head.count(fmt.delimiter.encode("utf-8"), start, line_end if line_end >= 0 else len(head)) + 1
         lines, block, read = head.count(b"\n"), 1 << 24, len(head)
         while read < size and (chunk := fh.read(min(block, MAX_LOG_BYTES + 1 - read))):
             lines += chunk.count(b"\n")
@@ -698,15 +1079,27 @@ def _read_parquet(fh, file: str):
     return frame, header
 
 
-def check_scale(log: Log, detection: str, free_value: float) -> None:
+def check_scale(log: Log, detection: str, free_value: float, log_format: LogFormat | None = None,
+                where: str | None = None) -> None:
     """Refuse a detection channel whose typical value is far from the model's free value (a unit error).
+
+    Parameters
+    ----------
+    log_format : LogFormat, optional
+        The ``log:`` block the log was read with: the unit it declares for
+        the channel, and the file the fix names.
+    where : str, optional
+        The column as messages name it (default ``column <detection>``).
 
     Raises
     ------
     ScenarioError
-        The median is more than 30 times off; the message gives the factor
-        and, near 1000, says "mA instead of A".
+        The median is more than :data:`PLAUSIBILITY` ``max_current_ratio``
+        times off; the message gives the factor and, where a unit explains
+        it (mA read as A), that unit and the ``log:`` line that fixes it.
     """
+    from .scenario.quantities import UNITS
+
     if free_value == 0:
         return
     j = log.channels.index(detection)
@@ -716,14 +1109,18 @@ def check_scale(log: Log, detection: str, free_value: float) -> None:
         return
     median = float(np.median(np.abs(values)))
     ratio = median / abs(free_value)
-    if 1 / 30 <= ratio <= 30:
+    limit = PLAUSIBILITY["max_current_ratio"].value
+    if 1 / limit <= ratio <= limit:
         return
+    declared = (log_format.units.get(detection, "A") if log_format is not None else "A")
+    factor = UNITS["A"].get(declared, 1.0)
     hint = ""
-    for factor, unit in ((1e3, "mA"), (1e6, "uA"), (1e9, "nA"), (1e-3, "kA")):
-        if 0.3 * factor <= ratio <= 3 * factor:
-            hint = f": is the column in {unit} instead of A? convert it to A"
+    for unit, f in UNITS["A"].items():
+        if unit != declared and unit != "µA" and 0.3 <= f * ratio / factor <= 3:
+            hint = (f": is the column in {unit} instead of {declared}? "
+                    + _mapping_hint(log_format, f"units: {{{detection}: {unit}}}"))
             break
-    raise ScenarioError(log.path, f"column {detection}",
+    raise ScenarioError(log.path, where or f"column {detection}",
                         f"its typical value ({median:.3g}) is {ratio:.3g} times the model's free value "
                         f"({free_value:.3g} A){hint or '; check the unit (A) and the sensor parameters'}")
 

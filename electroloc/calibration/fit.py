@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ElectrolocError, ScenarioError
+from ..logs import check_log
 
 __all__ = ["CALIBRATION_PARAMETERS", "Calibration", "calibrate"]
 
@@ -227,6 +228,8 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
     model = load_sensor(sensor)
     if not log.has_truth:
         raise ScenarioError(log.path, "columns d, alpha", "a calibration log needs the truth columns d and alpha")
+    if log.path is not None:  # a recorded log, however it was read: the same checks as the command's
+        check_log(log, config, sensor)
     physical = [p for p in fit if p in PHYSICAL_FIT]
     if physical and not model.supports("symbolic"):
         raise ElectrolocError(f"--fit: fitting {', '.join(physical)} needs a symbolic model: '{model.name}' is "

@@ -22,6 +22,7 @@ from .build import (
     DEFAULT_THRESHOLD,
     MAX_SAMPLES,
     as_scenario,
+    config_sensors,
     from_mapping,
     load_config,
     load_scenario,
@@ -34,6 +35,7 @@ from .model import (
     Convergence,
     Detection,
     Inputs,
+    LogFormat,
     ObservabilitySettings,
     ObserverSpec,
     Odometry,
@@ -50,7 +52,8 @@ PARAMETER_DEFAULTS = {k.name: k.default for k in BLOCKS["top"] if k.name in
 
 __all__ = [
     "BLOCKS", "DEFAULT_NOISE", "DEFAULT_P0", "DEFAULT_Q", "DEFAULT_THRESHOLD", "MAX_SAMPLES", "PARAMETER_DEFAULTS",
-    "Convergence", "Detection", "Inputs", "Key", "ObservabilitySettings", "ObserverSpec", "Odometry", "Scenario",
-    "Signal", "TruthSpec", "as_scenario", "from_mapping", "json_schema", "load_config", "load_scenario", "load_yaml",
-    "markdown_table", "override", "parse_yaml", "resolve_input_file", "set_path", "split_path",
+    "Convergence", "Detection", "Inputs", "Key", "LogFormat", "ObservabilitySettings", "ObserverSpec", "Odometry",
+    "Scenario", "Signal", "TruthSpec", "as_scenario", "config_sensors", "from_mapping", "json_schema", "load_config",
+    "load_scenario", "load_yaml", "markdown_table", "override", "parse_yaml", "resolve_input_file", "set_path",
+    "split_path",
 ]

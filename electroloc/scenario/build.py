@@ -23,6 +23,7 @@ from .model import (
     Convergence,
     Detection,
     Inputs,
+    LogFormat,
     ObservabilitySettings,
     ObserverSpec,
     Odometry,
@@ -30,11 +31,12 @@ from .model import (
     Signal,
     TruthSpec,
 )
-from .schema import BLOCKS, CONFIG_TOP, Key, Reader, block, number, string
+from .quantities import UNITS
+from .schema import BLOCKS, CONFIG_TOP, WORLD_KEYS, Key, Reader, block, number, string
 from .yamlio import load_yaml
 
-__all__ = ["DEFAULT_NOISE", "DEFAULT_P0", "DEFAULT_Q", "DEFAULT_THRESHOLD", "MAX_SAMPLES", "from_mapping",
-           "load_config", "load_scenario", "override", "resolve_input_file"]
+__all__ = ["DEFAULT_NOISE", "DEFAULT_P0", "DEFAULT_Q", "DEFAULT_THRESHOLD", "MAX_SAMPLES", "config_sensors",
+           "from_mapping", "load_config", "load_scenario", "override", "resolve_input_file"]
 
 #: Defaults documented in docs/scenarios.md; values from the paper or docs/model.md (Scenario parameters).
 DEFAULT_NOISE = 1e-8  # A, per channel
@@ -84,6 +86,43 @@ def as_scenario(value: Scenario | str | os.PathLike[str], what: str = "scenario"
         return load_scenario(os.fspath(value))
     raise TypeError(f"{what}: expected a Scenario (electroloc.load_scenario) or the path of a scenario file, "
                     f"got {type(value).__name__}")
+
+
+def _refuse_scenario(file: str, data: Mapping) -> None:
+    """Refuse a scenario (a file with a world: two or more of its keys) where a configuration is expected."""
+    found = [k for k in WORLD_KEYS if k in data]
+    if len(found) >= 2:
+        raise ScenarioError(file, None, f"is a scenario (it has {', '.join(found[:4])}), not an observer "
+                                        "configuration: pass a configuration, the scenario's observers part without "
+                                        "its world (docs/logs.md), or run `electroloc observe` on the scenario")
+
+
+def config_sensors(path: str | Path) -> list[str]:
+    """The sensors an observer configuration's observers use, in order, without reading the rest.
+
+    ``electroloc calibrate`` takes the one sensor from here when ``--sensor``
+    is not given (the observers themselves may name a calibration file that
+    the calibration is to make).
+
+    Raises
+    ------
+    ScenarioError
+        The file is not a YAML mapping, is a scenario, or an observer's
+        ``sensor`` is not a plain name.
+    """
+    file = str(path)
+    data = load_yaml(path, "configuration file")
+    if not isinstance(data, Mapping):
+        raise ScenarioError(file, None, "must be a YAML mapping of keys to values")
+    _refuse_scenario(file, data)
+    observers = data.get("observers") or []
+    if not isinstance(observers, list):
+        raise ScenarioError(file, "observers", "must be a list of observers")
+    names = []
+    for i, entry in enumerate(observers[:MAX_OBSERVERS]):
+        if isinstance(entry, Mapping) and "sensor" in entry:
+            names.append(string(file, f"observers[{i}].sensor", entry["sensor"], Key("sensor", "name")))
+    return list(dict.fromkeys(names))
 
 
 def load_config(path: str | Path, *, sensor: str | None = None) -> Scenario:
@@ -207,6 +246,8 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
     world = kind == "scenario"
     top = Reader(file, data)
     keys = block("top")
+    if not world:
+        _refuse_scenario(file, data)
     top.check_keys(list(keys) if world else list(CONFIG_TOP))
 
     name = top.value(keys["name"])
@@ -342,6 +383,7 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
              for c in channels}
 
     odometry = _odometry(file, top, world)
+    log_format = LogFormat() if world else _log_format(file, top, channels)
 
     # World: state, pose, inputs.
     d0 = alpha0 = 0.0
@@ -455,7 +497,7 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
         detection=detection, convergence=convergence, observers=tuple(observers),
         extra_sensors=tuple(top.raw("sensors", [])) if world else (), observability=observability,
         paper_reference=reference, truth=truth, sensor_parameters=sensor_parameters, odometry=odometry,
-        kind=kind, raw=raw, base=str(base), input_files=tuple(dict.fromkeys(input_files)),
+        kind=kind, raw=raw, base=str(base), input_files=tuple(dict.fromkeys(input_files)), log_format=log_format,
     )
 
 
@@ -476,6 +518,111 @@ def _per_channel(file: str, r: Reader, name: str, channels, key: Key) -> dict[st
     sub = r.sub(name, {})
     sub.check_keys(channels)
     return {c: number(file, sub.key(c), sub.raw(c), key) for c in channels if sub.has(c)}
+
+
+#: The SI unit of each of a log's columns (a channel is a current, A), and the dimensions' names.
+LOG_COLUMN_UNITS = {"t": "s", "V": "m/s", "psi_dot": "rad/s", "d": "m", "alpha": "rad"}
+DIMENSIONS = {"s": "time", "m/s": "speed", "rad/s": "angular rate", "m": "length", "rad": "angle", "A": "current",
+              "V": "voltage", "S/m": "conductivity", "Hz": "frequency"}
+#: The time column's unit for ISO 8601 timestamps.
+ISO_TIME = "iso8601"
+MAX_MISSING = 16
+
+
+def log_column_unit(name: str) -> str:
+    """The SI unit of the log column ``name`` (a channel: A)."""
+    return LOG_COLUMN_UNITS.get(name, "A")
+
+
+def _log_format(file: str, top: Reader, channels: list[str]) -> LogFormat:
+    """The configuration's ``log:`` block, validated against the columns a log of its sensors has."""
+    if not top.has("log"):
+        return LogFormat(source=file)
+    r = top.sub("log")
+    keys = block("log")
+    r.check_keys(keys)
+    names = ["t", "V", "psi_dot", *channels, "d", "alpha"]
+    columns: dict[str, str] = {}
+    cr = r.sub("columns", {})
+    cr.check_keys(names)
+    seen: dict[str, str] = {}
+    for name in cr.data:
+        where = cr.key(name)
+        value = string(file, where, cr.raw(name), Key(name, "string"))
+        value = value.strip()
+        if not value or len(value) > 200 or not value.isprintable() or '"' in value:
+            raise ScenarioError(file, where, "must be a column name of the file: printable, without quotes, at "
+                                             "most 200 characters")
+        if value in seen:
+            raise ScenarioError(file, where, f"maps to the file's column '{value[:60]}', as {cr.key(seen[value])} "
+                                             "does; a file column is one of electroloc's")
+        seen[value] = name
+        columns[name] = value
+    for name, value in columns.items():
+        if value in names and value != name and value not in columns:
+            raise ScenarioError(file, cr.key(name), f"maps to '{value}', which is electroloc's name of another "
+                                                    f"column; map '{value}' too (to the file's column for it)")
+    units: dict[str, str] = {}
+    factors: dict[str, float] = {}
+    ur = r.sub("units", {})
+    ur.check_keys(names)
+    for name in ur.data:
+        where = ur.key(name)
+        written = string(file, where, ur.raw(name), Key(name, "string")).strip()
+        si = log_column_unit(name)
+        table = UNITS[si]
+        if name == "t" and written == ISO_TIME:
+            units[name] = written
+            continue
+        if written not in table:
+            accepted = ", ".join(table) + (f", {ISO_TIME}" if name == "t" else "")
+            other = next((u for u, t in UNITS.items() if written in t), None)
+            if other is not None:
+                reason = (f"'{written}' is a unit of {DIMENSIONS.get(other, other)} ({other}); the column {name} "
+                          f"is a {DIMENSIONS[si]}: {accepted}")
+            else:
+                import difflib
+
+                close = difflib.get_close_matches(written, list(table), n=1, cutoff=0.5)
+                reason = (f"'{written[:20]}' is not a unit electroloc knows"
+                          + (f"; did you mean '{close[0]}'?" if close else "") + f" The column {name} takes "
+                          f"{accepted}")
+            raise ScenarioError(file, where, reason)
+        units[name] = written
+        if table[written] != 1.0:
+            factors[name] = table[written]
+    units_row = r.value(keys["units_row"])
+    comment = r.value(keys["comment"])
+    raw_delimiter = r.raw("delimiter", ",")
+    delimiter = r.value(keys["delimiter"]) if raw_delimiter != "\t" else "tab"
+    delimiter = "\t" if delimiter == "tab" else delimiter
+    if comment and (len(comment) != 1 or comment in "0123456789+-.eE \t\r\n" or comment == delimiter
+                    or not comment.isprintable()):
+        raise r.error("comment", f"must be one character that cannot start a number or a cell (e.g. '#'), not the "
+                                 f"delimiter, got {shown(comment)}")
+    missing_raw = r.value(keys["missing"])
+    if isinstance(missing_raw, str):
+        missing_raw = [missing_raw]
+    if not isinstance(missing_raw, list) or len(missing_raw) > MAX_MISSING:
+        raise r.error("missing", f"must be a list of at most {MAX_MISSING} cell texts, e.g. [NA, \"-\"]")
+    missing = []
+    for i, value in enumerate(missing_raw):
+        where = r.key(f"missing[{i}]")
+        if not isinstance(value, str):
+            raise ScenarioError(file, where, f"must be a text (quote it: \"{shown(value)}\"), got {shown(value)}")
+        text = value.strip()
+        if len(text) > 20 or delimiter in text or (comment and comment in text):
+            raise ScenarioError(file, where, "must be a short cell text (at most 20 characters) without the "
+                                             "delimiter or the comment character")
+        try:
+            float(text)
+        except ValueError:
+            pass
+        else:
+            if text.lower() not in ("nan", "-nan", "+nan"):
+                raise ScenarioError(file, where, f"{shown(value)} is a number: a number cannot mean missing")
+        missing.append(text)
+    return LogFormat(columns, units, factors, units_row, comment, delimiter, tuple(missing), file)
 
 
 def _odometry(file: str, top: Reader, world: bool = True) -> Odometry:

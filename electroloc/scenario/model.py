@@ -22,9 +22,53 @@ from ..errors import ScenarioError
 from ..sensor import Response
 
 __all__ = [
-    "Convergence", "Detection", "Inputs", "ObservabilitySettings", "ObserverSpec", "Odometry", "Scenario",
-    "Signal", "TruthSpec",
+    "Convergence", "Detection", "Inputs", "LogFormat", "ObservabilitySettings", "ObserverSpec", "Odometry",
+    "Scenario", "Signal", "TruthSpec",
 ]
+
+
+@dataclass(frozen=True)
+class LogFormat:
+    """How a log file is written: an observer configuration's ``log:`` block (docs/logs.md).
+
+    The default is electroloc's own format: columns named ``t``, ``V``,
+    ``psi_dot``, the channels, ``d``, ``alpha``, in SI units, comma-separated.
+
+    Attributes
+    ----------
+    columns : mapping
+        electroloc's column name -> the file's.
+    units : mapping
+        electroloc's column name -> the unit the file uses (``ms``,
+        ``deg/s``, ``mA``, ``iso8601`` for a time column of timestamps).
+    factors : mapping
+        electroloc's column name -> the factor from the file's unit to SI
+        (absent: 1; not given for ``iso8601``).
+    units_row : bool
+        The line after the header gives the units.
+    comment : str
+        A line starting with this character is skipped ("" for none).
+    delimiter : str
+        ``,``, ``;`` or a tab.
+    missing : tuple of str
+        Cell texts read as "no measurement", besides empty and ``nan``.
+    source : str or None
+        The file that declared the block, for messages ("add ... to the
+        log: block of <source>"); None for the default.
+    """
+
+    columns: Mapping[str, str] = field(default_factory=dict)
+    units: Mapping[str, str] = field(default_factory=dict)
+    factors: Mapping[str, float] = field(default_factory=dict)
+    units_row: bool = False
+    comment: str = ""
+    delimiter: str = ","
+    missing: tuple[str, ...] = ()
+    source: str | None = None
+
+    def file_column(self, name: str) -> str:
+        """The file's name of electroloc's column ``name``."""
+        return self.columns.get(name, name)
 
 
 @dataclass(frozen=True)
@@ -273,6 +317,7 @@ class Scenario:
     raw: Any = field(default=None, repr=False, compare=False)
     base: str | None = field(default=None, repr=False, compare=False)
     input_files: tuple[str, ...] = ()
+    log_format: LogFormat = field(default_factory=LogFormat)
 
     @property
     def n_steps(self) -> int:

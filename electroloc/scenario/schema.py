@@ -42,7 +42,7 @@ class Key:
     ----------
     name : str
     kind : str
-        ``number``, ``integer``, ``string``, ``name``, ``choice``,
+        ``number``, ``integer``, ``boolean``, ``string``, ``name``, ``choice``,
         ``mapping``, ``list``, ``signal``, ``matrix``, ``file`` or ``any``.
     unit : str
         SI unit of a number (``rad`` makes it an angle).
@@ -218,11 +218,32 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
         Key("convergence_time", "number", "s", None, "the paper's Table II time", 0.0, 1e6),
         Key("convergence_distance", "number", "m", None, "the paper's Table II distance", 0.0, 1e6),
     ),
+    # An observer configuration's `log:` block (docs/logs.md): how a lab's own file reads as a log.
+    "log": (
+        Key("columns", "mapping", default={}, doc="electroloc's column name (`t`, `V`, `psi_dot`, a channel, `d`, "
+                                                  "`alpha`) -> the file's column name, e.g. `t: \"Time (ms)\"`; "
+                                                  "each file column once"),
+        Key("units", "mapping", default={}, doc="electroloc's column name -> the unit the file uses, any unit a "
+                                                "scenario key of that dimension takes (`t: ms`, `V: mm/s`, "
+                                                "`psi_dot: deg/s`, `I: mA`, `d: cm`, `alpha: deg`), or "
+                                                "`t: iso8601` for timestamps; default SI"),
+        Key("units_row", "boolean", default=False, doc="the line after the header gives each column's unit; it "
+                                                       "is read and must agree with `units`"),
+        Key("comment", "string", default="", doc="lines starting with this character are skipped (e.g. `#`); "
+                                                 "one character, not a digit, sign, point or the delimiter"),
+        Key("delimiter", "choice", default=",", choices=(",", ";", "tab"),
+            doc="what separates the cells (`tab`, or `\"\\t\"`, for a tab)"),
+        Key("missing", "list", default=[], doc="cell texts that mean \"no measurement\" (e.g. `[NA, \"-\"]`), "
+                                               "besides an empty cell and `nan`; a channel may be missing, never "
+                                               "`t`, `V`, `psi_dot`, `d` or `alpha`; at most 16 texts"),
+    ),
 }
 
 #: The keys an observer configuration (``electroloc estimate --config``) accepts at its top level.
 CONFIG_TOP = ("name", "description", *(s.key for s in PHYSICAL), "odometry", "noise", "sensor_parameters",
-              "detection", "convergence", "observers", "paper_reference")
+              "detection", "convergence", "observers", "paper_reference", "log")
+#: The keys of a scenario's world: a file with several of them is a scenario, not a configuration.
+WORLD_KEYS = ("duration", "dt", "seed", "state", "pose", "inputs", "truth", "sensors", "observability")
 
 
 def block(name: str) -> dict[str, Key]:
@@ -320,6 +341,10 @@ class Reader:
             return number(self.file, self.key(key.name), raw, key)
         if key.kind == "integer":
             return integer(self.file, self.key(key.name), raw, key)
+        if key.kind == "boolean":
+            if not isinstance(raw, bool):
+                raise self.error(key.name, f"must be true or false, got {_kind(raw)} {shown(raw)}")
+            return raw
         if key.kind in ("string", "name", "choice", "file"):
             return string(self.file, self.key(key.name), raw, key)
         raise AssertionError(key.kind)  # pragma: no cover
@@ -419,7 +444,8 @@ def markdown_table(name: str, skip: Sequence[str] = ()) -> str:
     ``<!-- table: NAME -->`` and ``<!-- /table -->``; ``tests/test_docs.py``
     checks it, and ``python tests/test_docs.py`` rewrites the tables).
     """
-    kinds = {"string": "text", "choice": "text", "name": "name", "signal": "number or signal", "file": "file name",
+    kinds = {"string": "text", "choice": "text", "boolean": "true or false", "name": "name",
+             "signal": "number or signal", "file": "file name",
              "any": "text or mapping"}
 
     def fmt(value: float) -> str:
@@ -442,7 +468,9 @@ def markdown_table(name: str, skip: Sequence[str] = ()) -> str:
             return "required"
         if value is None:
             return "see meaning" if "default" in key.doc else "none"
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if isinstance(value, bool):
+            return f"`{str(value).lower()}`"
+        if not isinstance(value, (int, float)):
             return "`\"\"`" if value == "" else f"`{value}`" if isinstance(value, str) else f"`{value!r}`"
         return f"`{fmt(value)}`"
 
@@ -468,8 +496,9 @@ def markdown_table(name: str, skip: Sequence[str] = ()) -> str:
     return "\n".join(rows)
 
 
-def json_schema() -> dict[str, Any]:
-    """A JSON Schema (draft 2020-12) of a scenario file, from the same declarations."""
+def json_schema(kind: str = "scenario") -> dict[str, Any]:
+    """A JSON Schema (draft 2020-12) of a scenario file, or with ``kind="config"`` of an observer
+    configuration (its ``log:`` block included), from the same declarations."""
     def leaf(key: Key) -> dict[str, Any]:
         if key.kind == "number":
             out: dict[str, Any] = {"anyOf": [{"type": "number"}, {"type": "string"}]} if key.unit in UNITS \
@@ -487,6 +516,8 @@ def json_schema() -> dict[str, Any]:
                 out["maximum"] = key.maximum
         elif key.kind == "choice":
             out = {"enum": list(key.choices)}
+        elif key.kind == "boolean":
+            out = {"type": "boolean"}
         elif key.kind in ("string", "name", "file"):
             out = {"type": "string"}
         elif key.kind == "mapping":
@@ -512,6 +543,16 @@ def json_schema() -> dict[str, Any]:
         top["properties"][sub] = {**obj(sub), "description": top["properties"][sub].get("description", "")}
     top["properties"]["observers"] = {"type": "array", "items": obj("observer")}
     top["properties"]["inputs"]["properties"] = {k.name: leaf(k) for k in BLOCKS["inputs"]}
+    if kind == "config":
+        properties = {k: v for k, v in top["properties"].items() if k in CONFIG_TOP}
+        properties["log"] = {**obj("log"), "description": "how a lab's own log file reads (docs/logs.md)"}
+        properties["log"]["properties"]["delimiter"]["enum"].append("\t")
+        for name in ("columns", "units"):
+            properties["log"]["properties"][name]["additionalProperties"] = {"type": "string"}
+        properties["log"]["properties"]["missing"]["items"] = {"type": "string"}
+        return {"$schema": "https://json-schema.org/draft/2020-12/schema",
+                "title": "electroloc observer configuration", **top, "properties": properties,
+                "required": [k for k in top["required"] if k in CONFIG_TOP]}
     return {"$schema": "https://json-schema.org/draft/2020-12/schema", "title": "electroloc scenario", **top}
 
 
