@@ -583,6 +583,7 @@ def calibrate(log: Path, config: Path, sensor: str | None, fit: str, out: Path, 
 
     inputs = [InputFile(log, "log", "log"), InputFile(config, "config", "config")]
     _claim_out(out, force, (), inputs)
+    inferred = sensor is None
     if sensor is None:
         named = config_sensors(config)
         if len(named) != 1:
@@ -590,7 +591,6 @@ def calibrate(log: Path, config: Path, sensor: str | None, fit: str, out: Path, 
                                   if named else f"--sensor: {config} has no observer to name the sensor; say which "
                                                 "one to calibrate (electroloc sensors lists them)")
         sensor = named[0]
-        _progress(f"calibrating {sensor}, the sensor of {config}'s observers")
     try:
         model = load_sensor(sensor)
     except ElectrolocError as exc:
@@ -603,6 +603,8 @@ def calibrate(log: Path, config: Path, sensor: str | None, fit: str, out: Path, 
     size = log_size(log, cfg.log_format)
     _sized(estimate_log(log, found=size))
     recorded = _read_pinned_log(log, lambda path: read_log(path, sensor, model.channels, config=cfg, sized=size))
+    if inferred:  # said once the input is known good: a refusal stays one line
+        _progress(f"calibrating {sensor}, the sensor of {config}'s observers")
     result = run(recorded, cfg, sensor, quantities)
     for row in result.to_frame().itertuples(index=False):
         _progress(f"  {row.quantity}{f'[{row.channel}]' if row.channel else ''} = {row.value:.6g} "

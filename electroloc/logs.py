@@ -209,6 +209,8 @@ PLAUSIBILITY: dict[str, Plausible] = {p.name: p for p in (
 
 #: What a time cell in ISO 8601 looks like (2024-05-01T12:00:00.020Z), to say how to read it.
 _ISO = re.compile(r"^\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}(:\d{2}(\.\d+)?)?(Z|[+-]\d{2}:?\d{2})?$")
+#: Cell texts acquisition programs write for a missing sample (``missing:`` reads them as such).
+_MISSING_WORDS = frozenset({"na", "n/a", "#n/a", "null", "none", "-", "--", "?", "nd", "missing"})
 #: Other names labs give electroloc's columns (compared without case, units in brackets, or punctuation).
 _ALIASES = {"t": ("t", "time", "times", "timestamp", "zeit", "temps", "clock"),
             "V": ("v", "speed", "velocity", "vel", "u", "surge", "forwardspeed"),
@@ -365,6 +367,7 @@ def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str
         comment, start, skip = csv_head(data, file, delimiter=delimiter, comment=fmt.comment)
         if comment is not None:
             header = _parse_header(comment)
+        _check_header_format(data, start, skip, file, fmt)
         if fmt.units_row:
             units_cells = _units_row(data, start, skip, file, delimiter)
         import pandas as pd
@@ -449,6 +452,11 @@ def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str
             if name == "t" and _ISO.match(str(raw.iloc[i])):
                 what = (f"is an ISO 8601 timestamp, not a number of {fmt.units.get('t', 's')}; "
                         + _mapping_hint(fmt, "units: {t: iso8601}"))
+            elif allow_nan and str(raw.iloc[i]).lower() in _MISSING_WORDS:
+                what += (f" (no measurement? "
+                         f"{_mapping_hint(fmt, 'missing: [' + repr(str(raw.iloc[i])) + ']')})")
+            elif str(raw.iloc[i])[:1] in ("#", "%") and not fmt.comment:
+                what += f" (a comment line? {_mapping_hint(fmt, 'comment: ' + repr(str(raw.iloc[i])[0]))})"
             elif fmt.delimiter != "," and "," in str(raw.iloc[i]) and not any(ch.isalpha() for ch in str(raw.iloc[i])):
                 what += " (a decimal comma? write numbers with a decimal point)"
             raise ScenarioError(file, f"{line_of(i)}, {where(name)}", what)
@@ -534,6 +542,23 @@ def _column_index(file: str, columns: list[str], sensor: str, channels: Sequence
         raise ScenarioError(file, "column d" if "d" not in index else "column alpha",
                             "missing: the truth columns d and alpha go together")
     return index
+
+
+def _check_header_format(data: bytes, start: int, skip: int, file: str, fmt: LogFormat) -> None:
+    """Refuse a header line that shows the file is written otherwise than ``fmt`` says, with the log: line to add."""
+    end = data.find(b"\n", start)
+    line = data[start:end if end >= 0 else len(data)]
+    at = f"line {skip + 1}"
+    if line.lstrip().startswith(b"#") and not fmt.comment:
+        raise ScenarioError(file, at, "the header line starts with '#': the file has more than one comment line; "
+                            + _mapping_hint(fmt, "comment: '#'"))
+    mark = fmt.delimiter.encode("utf-8")
+    if mark not in line:
+        for other, shown_as in ((b";", "';'"), (b"\t", "tab"), (b",", "','")):
+            if other != mark and other in line:
+                raise ScenarioError(file, at, f"the header line has no {_DELIMITER_NAMES[fmt.delimiter]} but "
+                                              f"{_DELIMITER_NAMES[other.decode()]}; "
+                                    + _mapping_hint(fmt, f"delimiter: {shown_as}"))
 
 
 def _units_row(data: bytes, start: int, skip: int, file: str, delimiter: str) -> list[str]:
@@ -658,19 +683,6 @@ def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacin
     def fix(name: str, unit: str) -> str:
         return _mapping_hint(fmt, f"units: {{{name}: {unit}}}")
 
-    if log.n_samples >= 2:
-        step = float(np.median(np.diff(log.t)))
-        speed = float(np.median(np.abs(log.V)))
-        suspect_ms = declared.get("t", "s") == "s"
-        if step >= limits["max_step"].value:
-            raise ScenarioError(file, where("t"), f"the median time step is {step:.4g} s; a log's is under "
-                                f"{limits['max_step'].value:g} s (tens of Hz)"
-                                + (f": is t in ms? {fix('t', 'ms')}" if suspect_ms else "; check its unit"))
-        if spacing is not None and speed * step > limits["max_travel"].value * spacing:
-            raise ScenarioError(file, where("t"), f"the robot moves {speed * step:.3g} m in a median step "
-                                f"({speed:.3g} m/s for {step:.4g} s), more than the sensor's length ({spacing:g} m): "
-                                "the times or the speed are in the wrong unit"
-                                + (f"; is t in ms? {fix('t', 'ms')}" if suspect_ms and step > 1e-3 else ""))
     checks = (("V", np.abs(log.V), limits["max_speed"], "m/s", ("cm/s", "mm/s")),
               ("psi_dot", np.abs(log.psi_dot), limits["max_yaw_rate"], "rad/s", ("deg/s",)))
     if log.has_truth:
@@ -685,6 +697,19 @@ def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacin
                 hint = f": is it in {' or '.join(likely)}? {fix(name, likely[0])}"
             raise ScenarioError(file, f"{line_of(i)}, {where(name)}",
                                 f"{flat[i]:.4g} {si} is implausible (a log's {limit.rule}){hint}")
+    if log.n_samples >= 2:
+        step = float(np.median(np.diff(log.t)))
+        speed = float(np.median(np.abs(log.V)))
+        suspect_ms = declared.get("t", "s") == "s"
+        if step >= limits["max_step"].value:
+            raise ScenarioError(file, where("t"), f"the median time step is {step:.4g} s; a log's is under "
+                                f"{limits['max_step'].value:g} s (tens of Hz)"
+                                + (f": is t in ms? {fix('t', 'ms')}" if suspect_ms else "; check its unit"))
+        if spacing is not None and speed * step > limits["max_travel"].value * spacing:
+            raise ScenarioError(file, where("t"), f"the robot moves {speed * step:.3g} m in a median step "
+                                f"({speed:.3g} m/s for {step:.4g} s), more than the sensor's length ({spacing:g} m): "
+                                "the times or the speed are in the wrong unit"
+                                + (f"; is t in ms? {fix('t', 'ms')}" if suspect_ms and step > 1e-3 else ""))
     if free_value is not None and detection is not None and detection in log.channels:
         check_scale(log, detection, free_value, fmt, where(detection))
 
