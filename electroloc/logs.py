@@ -48,7 +48,8 @@ from .scenario.model import LogFormat
 _MICROSECOND = datetime.timedelta(microseconds=1)
 
 __all__ = ["LOG_VERSION", "PLAUSIBILITY", "Log", "LogSize", "Plausible", "check_log", "check_scale", "csv_head",
-           "describe", "expected_free_value", "log_header", "log_size", "read_log", "write_log"]
+           "describe", "expected_free_value", "log_header", "log_size", "plausibility_table", "read_log",
+           "write_log"]
 
 LOG_VERSION = 1
 #: The largest log file read.
@@ -190,7 +191,7 @@ PLAUSIBILITY: dict[str, Plausible] = {p.name: p for p in (
     Plausible("max_step", 1.0, "s", "the median time step is under 1 s",
               "electric-sense observers sample at tens of Hz (the paper's scenarios at 100 Hz, the aquarium bench "
               "at 50 Hz); a time column in ms read as s turns a 20 ms step into 20 s"),
-    Plausible("max_travel", 1.0, "sensor lengths", "the distance covered in a median step (median |V| times the "
+    Plausible("max_travel", 1.0, "sensor length", "the distance covered in a median step (median |V| times the "
               "median step) is at most the sensor's length (`spacing`)",
               "the wall's signal changes over about a sensor's length: a robot that moves farther than that "
               "between two samples cannot be followed by a filter; ms read as s at 0.5 m/s gives 10 m per step"),
@@ -201,11 +202,21 @@ PLAUSIBILITY: dict[str, Plausible] = {p.name: p for p in (
               "a yaw rate in deg/s read as rad/s is 57 times too large: 15 deg/s, a brisk turn, reads as 15 rad/s"),
     Plausible("max_angle", 2 * math.pi, "rad", "the truth |alpha| is at most 2 pi rad",
               "an angle in deg read as rad exceeds 2 pi as soon as it exceeds 6.3 deg"),
-    Plausible("max_current_ratio", 30.0, "1", "the detection channel's median |value| is within a factor 30 of "
+    Plausible("max_current_ratio", 30.0, "", "the detection channel's median |value| is within a factor 30 of "
               "the model's free value",
               "the wall changes the current by far less (about 15 % at a gap of half a sphere radius) and a "
               "calibration's gain by a few %; mA read as A is 1000 times off"),
 )}
+
+def plausibility_table() -> str:
+    """The Markdown table of :data:`PLAUSIBILITY` that ``docs/logs.md`` holds (checked by ``tests/test_docs.py``)."""
+    rows = ["| check | threshold | why |", "|---|---|---|"]
+    for p in PLAUSIBILITY.values():
+        value = "2 pi" if p.value == 2 * math.pi else f"{p.value:g}"
+        cells = [f"`{p.name}`: {p.rule}", f"{value} {p.unit}".strip(), p.reason]
+        rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
+    return "\n".join(rows)
+
 
 #: What a time cell in ISO 8601 looks like (2024-05-01T12:00:00.020Z), to say how to read it.
 _ISO = re.compile(r"^\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}(:\d{2}(\.\d+)?)?(Z|[+-]\d{2}:?\d{2})?$")

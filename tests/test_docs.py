@@ -23,6 +23,10 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = ROOT / "docs"
 SCENARIOS_DOC = DOCS / "scenarios.md"
+LOGS_DOC = DOCS / "logs.md"
+#: The documents that hold generated key tables: a scenario's blocks, and a configuration's log: block.
+KEY_DOCS = (SCENARIOS_DOC, LOGS_DOC)
+PLAUSIBILITY = re.compile(r"(<!-- plausibility -->\n)(?P<body>.*?)(<!-- /plausibility -->)", re.S)
 
 TABLE = re.compile(r"<!-- table: (?P<name>[A-Za-z0-9_]+) -->\n(?P<body>.*?)<!-- /table -->", re.S)
 # [text](target), not images' alt text clashes: targets without spaces.
@@ -47,22 +51,34 @@ def regenerate(text: str) -> str:
 def test_every_block_has_exactly_one_table():
     from electroloc.scenario import BLOCKS
 
-    names = [name for name, _ in marked_tables(SCENARIOS_DOC.read_text(encoding="utf-8"))]
+    names = [name for doc in KEY_DOCS for name, _ in marked_tables(doc.read_text(encoding="utf-8"))]
     missing = sorted(set(BLOCKS) - set(names))
     unknown = sorted(set(names) - set(BLOCKS))
     twice = sorted({n for n in names if names.count(n) > 1})
-    assert not missing, f"docs/scenarios.md has no <!-- table: NAME --> for block(s) {missing}"
-    assert not unknown, f"docs/scenarios.md marks table(s) of undeclared block(s) {unknown}"
-    assert not twice, f"docs/scenarios.md marks block(s) {twice} more than once"
+    assert not missing, f"docs/scenarios.md and docs/logs.md have no <!-- table: NAME --> for block(s) {missing}"
+    assert not unknown, f"docs/scenarios.md or docs/logs.md marks table(s) of undeclared block(s) {unknown}"
+    assert not twice, f"docs/scenarios.md and docs/logs.md mark block(s) {twice} more than once"
+    assert [n for n, _ in marked_tables(LOGS_DOC.read_text(encoding="utf-8"))] == ["log"]
 
 
 def test_marked_tables_are_the_generated_ones():
     from electroloc.scenario import markdown_table
 
-    stale = [name for name, body in marked_tables(SCENARIOS_DOC.read_text(encoding="utf-8"))
-             if body != markdown_table(name)]
-    assert not stale, (f"docs/scenarios.md: the table(s) of {stale} differ from the declarations in "
-                       "electroloc/scenario/schema.py; run `python tests/test_docs.py` and review the diff")
+    for doc in KEY_DOCS:
+        stale = [name for name, body in marked_tables(doc.read_text(encoding="utf-8")) if body != markdown_table(name)]
+        assert not stale, (f"docs/{doc.name}: the table(s) of {stale} differ from the declarations in "
+                           "electroloc/scenario/schema.py; run `python tests/test_docs.py` and review the diff")
+
+
+def test_the_plausibility_table_is_the_declared_one():
+    """docs/logs.md's table of plausibility checks is :data:`electroloc.logs.PLAUSIBILITY`, generated."""
+    from electroloc.logs import plausibility_table
+
+    m = PLAUSIBILITY.search(LOGS_DOC.read_text(encoding="utf-8"))
+    assert m, "docs/logs.md has no <!-- plausibility --> table"
+    assert m.group("body").rstrip("\n") == plausibility_table(), (
+        "docs/logs.md: the plausibility table differs from electroloc.logs.PLAUSIBILITY; run "
+        "`python tests/test_docs.py` and review the diff")
 
 
 def test_table_check_catches_a_changed_table():
@@ -228,9 +244,13 @@ def test_no_reference_to_private_notes():
 
 
 if __name__ == "__main__":
-    # Rewrite the generated tables of docs/scenarios.md from the declarations.
+    # Rewrite the generated tables of docs/scenarios.md and docs/logs.md from the declarations.
     sys.path.insert(0, str(ROOT))
-    old = SCENARIOS_DOC.read_text(encoding="utf-8")
-    new = regenerate(old)
-    SCENARIOS_DOC.write_text(new, encoding="utf-8")
-    print(f"{SCENARIOS_DOC.relative_to(ROOT)}: {'rewritten' if new != old else 'already up to date'}")
+    from electroloc.logs import plausibility_table
+
+    for doc in KEY_DOCS:
+        old = doc.read_text(encoding="utf-8")
+        new = regenerate(old)
+        new = PLAUSIBILITY.sub(lambda m: f"{m.group(1)}{plausibility_table()}\n{m.group(3)}", new)
+        doc.write_text(new, encoding="utf-8")
+        print(f"{doc.relative_to(ROOT)}: {'rewritten' if new != old else 'already up to date'}")
