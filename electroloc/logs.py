@@ -532,11 +532,11 @@ def _column_index(file: str, columns: list[str], sensor: str, channels: Sequence
     required = ["t", "V", "psi_dot", *channels]
     for name in required:
         if name not in index:
-            close = _resembling(name, others)
-            if close is not None:
+            near = _resembling(name, others)
+            if near is not None:
                 raise ScenarioError(file, f"column {name}",
-                                    f"missing; did you mean '{close}'? map it with "
-                                    f'log: {{columns: {{{name}: "{close}"}}}}'
+                                    f"missing; did you mean '{near}'? map it with "
+                                    f'log: {{columns: {{{name}: "{near}"}}}}'
                                     + (f" in {fmt.source}" if fmt.source else " in the observer configuration"))
     for i, c in enumerate(columns):
         if i not in used:
@@ -694,10 +694,11 @@ def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacin
     def fix(name: str, unit: str) -> str:
         return _mapping_hint(fmt, f"units: {{{name}: {unit}}}")
 
-    checks = (("V", np.abs(log.V), limits["max_speed"], "m/s", ("cm/s", "mm/s")),
-              ("psi_dot", np.abs(log.psi_dot), limits["max_yaw_rate"], "rad/s", ("deg/s",)))
-    if log.has_truth:
-        checks += (("alpha", np.abs(log.alpha), limits["max_angle"], "rad", ("deg",)),)  # type: ignore[assignment]
+    checks: list[tuple[str, np.ndarray, Plausible, str, tuple[str, ...]]] = [
+        ("V", np.abs(log.V), limits["max_speed"], "m/s", ("cm/s", "mm/s")),
+        ("psi_dot", np.abs(log.psi_dot), limits["max_yaw_rate"], "rad/s", ("deg/s",))]
+    if log.alpha is not None:
+        checks.append(("alpha", np.abs(log.alpha), limits["max_angle"], "rad", ("deg",)))
     for name, values, limit, si, likely in checks:
         flat = values.reshape(values.shape[0], -1).max(axis=1)
         if flat.max() > limit.value:

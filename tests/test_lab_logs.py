@@ -216,8 +216,8 @@ MISTAKES = {
     "ms-read-as-s": (("t",), r"column t: the median time step is 20 s; a log's is under 1 s \(tens of Hz\): is t in "
                              r"ms\? add \"units: \{t: ms\}\" to the log: block of "),
     "deg/s-read-as-rad/s": (("psi_dot",), r"line \d+, column psi_dot: [\d.]+ rad/s is implausible \(a log's "
-                                          r"\|psi_dot\| is at most 2 pi rad/s \(one turn a second\)\): is it in deg/s\? "
-                                          r"add \"units: \{psi_dot: deg/s\}\" to the log: block of "),
+                                          r"\|psi_dot\| is at most 2 pi rad/s \(one turn a second\)\): is it in "
+                                          r"deg/s\? add \"units: \{psi_dot: deg/s\}\" to the log: block of "),
     "mA-read-as-A": (("I",), r"column I: its typical value \(3.\d+\) is 1(\.\d+)?e\+03 times the model's free value "
                              r"\(0.003\d* A\): is the column in mA instead of A\? add \"units: \{I: mA\}\" to the log: "
                              "block of "),
@@ -341,9 +341,10 @@ def test_every_threshold_has_its_reason_and_the_checks_use_them():
 BAD_KEYS = {
     "log: {delimeter: ';'}": r"log.delimeter: unknown key 'delimeter'; did you mean 'delimiter'\?",
     "log: {units: {psi_dt: deg/s}}": r"log.units.psi_dt: unknown key 'psi_dt'; did you mean 'psi_dot'\?",
-    "log: {units: {psi_dot: mA}}": r"log.units.psi_dot: 'mA' is a unit of current \(A\); the column psi_dot is an? "
-                                   r"angular rate: rad/s, deg/s",
-    "log: {units: {t: m}}": r"log.units.t: 'm' is a unit of length \(m\); the column t is an? time: s, ms, min, iso8601",
+    "log: {units: {psi_dot: mA}}": r"log.units.psi_dot: 'mA' is a unit of current \(A\); the column psi_dot holds a "
+                                   r"yaw rate \(rad/s\), in rad/s, deg/s$",
+    "log: {units: {t: m}}": r"log.units.t: 'm' is a unit of length \(m\); the column t holds a time \(s\), in s, ms, "
+                            r"min, iso8601$",
     "log: {units: {I: mAmp}}": r"log.units.I: 'mAmp' is not a unit electroloc knows; did you mean 'mA'\?",
     "log: {delimiter: '|'}": r"log.delimiter: must be one of ,, ;, tab, got '\|'",
     "log: {columns: {t: Time, V: Time}}": r"log.columns.V: maps to the file's column 'Time', as log.columns.t does",

@@ -290,8 +290,8 @@ def test_a_log_that_changes_between_the_memory_check_and_the_reading_is_refused(
 
     sized = electroloc.logs.log_size
 
-    def then_grown(path):
-        found = sized(path)
+    def then_grown(path, *args, **kwargs):
+        found = sized(path, *args, **kwargs)
         with open(path, "a", encoding="utf-8") as fh:
             fh.write("".join(f"{1 + 0.01 * k:g},1,0,{FREE:.6g}\n" for k in range(1000)))
         return found

@@ -522,7 +522,7 @@ def _per_channel(file: str, r: Reader, name: str, channels, key: Key) -> dict[st
 
 #: The SI unit of each of a log's columns (a channel is a current, A), and the dimensions' names.
 LOG_COLUMN_UNITS = {"t": "s", "V": "m/s", "psi_dot": "rad/s", "d": "m", "alpha": "rad"}
-DIMENSIONS = {"s": "time", "m/s": "speed", "rad/s": "angular rate", "m": "length", "rad": "angle", "A": "current",
+DIMENSIONS = {"s": "time", "m/s": "speed", "rad/s": "yaw rate", "m": "length", "rad": "angle", "A": "current",
               "V": "voltage", "S/m": "conductivity", "Hz": "frequency"}
 #: The time column's unit for ISO 8601 timestamps.
 ISO_TIME = "iso8601"
@@ -579,7 +579,7 @@ def _log_format(file: str, top: Reader, channels: list[str]) -> LogFormat:
             other = next((u for u, t in UNITS.items() if written in t), None)
             if other is not None:
                 reason = (f"'{written}' is a unit of {DIMENSIONS.get(other, other)} ({other}); the column {name} "
-                          f"is a {DIMENSIONS[si]}: {accepted}")
+                          f"holds a {DIMENSIONS[si]} ({si}), in {accepted}")
             else:
                 import difflib
 
