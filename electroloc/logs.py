@@ -227,7 +227,7 @@ _ALIASES = {"t": ("t", "time", "times", "timestamp", "zeit", "temps", "clock"),
             "V": ("v", "speed", "velocity", "vel", "u", "surge", "forwardspeed"),
             "psi_dot": ("psidot", "yawrate", "yaw", "r", "omega", "w", "turnrate", "gyroz", "headingrate"),
             "d": ("d", "distance", "dist", "gap", "range", "walldistance"),
-            "alpha": ("alpha", "angle", "a", "heading", "incidence")}
+            "alpha": ("alpha", "angle", "a", "incidence")}
 
 
 def _plain(name: str) -> str:
@@ -463,6 +463,8 @@ def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str
             if name == "t" and _ISO.match(str(raw.iloc[i])):
                 what = (f"is an ISO 8601 timestamp, not a number of {fmt.units.get('t', 's')}; "
                         + _mapping_hint(fmt, "units: {t: iso8601}"))
+            elif i == 0 and not fmt.units_row and _is_unit(str(raw.iloc[i])):
+                what += f" (a units row? {_mapping_hint(fmt, 'units_row: true')})"
             elif allow_nan and str(raw.iloc[i]).lower() in _MISSING_WORDS:
                 what += (f" (no measurement? "
                          f"{_mapping_hint(fmt, 'missing: [' + repr(str(raw.iloc[i])) + ']')})")
@@ -530,7 +532,7 @@ def _column_index(file: str, columns: list[str], sensor: str, channels: Sequence
     used = set(index.values())
     others = [c for i, c in enumerate(columns) if i not in used]
     required = ["t", "V", "psi_dot", *channels]
-    for name in required:
+    for name in [*required, "d", "alpha"]:  # an unmapped truth column would be refused as another column
         if name not in index:
             near = _resembling(name, others)
             if near is not None:
@@ -553,6 +555,14 @@ def _column_index(file: str, columns: list[str], sensor: str, channels: Sequence
         raise ScenarioError(file, "column d" if "d" not in index else "column alpha",
                             "missing: the truth columns d and alpha go together")
     return index
+
+
+def _is_unit(cell: str) -> bool:
+    """Whether ``cell`` (``ms``, ``(deg/s)``, ``[mA]``) names a unit a log column may be in."""
+    from .scenario.quantities import UNITS
+
+    text = cell.strip().strip("()[]{}").strip()
+    return text == ISO_TIME or any(text in table for table in UNITS.values())
 
 
 def _check_header_format(data: bytes, start: int, skip: int, file: str, fmt: LogFormat) -> None:
@@ -706,6 +716,11 @@ def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacin
             if name in declared and declared[name] != si:
                 hint = f"; check its unit (the log: block says {declared[name]})"
             else:
+                if len(likely) > 1:  # the unit that brings the median nearest the 1 m/s a robot typically moves at
+                    from .scenario.quantities import UNITS
+
+                    typical = float(np.median(flat)) or float(flat.max())
+                    likely = tuple(sorted(likely, key=lambda u: abs(math.log10(typical * UNITS[si][u]))))
                 hint = f": is it in {' or '.join(likely)}? {fix(name, likely[0])}"
             raise ScenarioError(file, f"{line_of(i)}, {where(name)}",
                                 f"{flat[i]:.4g} {si} is implausible (a log's {limit.rule}){hint}")

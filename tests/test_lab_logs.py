@@ -211,6 +211,47 @@ def test_the_lab_log_without_its_block_is_refused_with_the_fix(bench, tmp_path):
     assert line.startswith(f"{lab}: line 2: the header line starts with '#'")
 
 
+def test_following_each_refusal_s_fix_in_turn_reads_the_lab_log(bench, tmp_path):
+    """Start from a configuration with no log: block and apply what each refusal says to add, until the lab's
+    file is read: every fix is in a message, each message one line with a fix, and the result is the SI log."""
+    import re
+
+    import yaml
+
+    _, _, si, lab = bench
+    block: dict = {}
+    cfg = write_config(tmp_path, "")
+    fixed = []
+    for _ in range(20):
+        cfg.write_text((AQUARIUM / "config.yaml").read_text(encoding="utf-8")
+                       + (yaml.safe_dump({"log": block}, default_flow_style=False) if block else ""), encoding="utf-8")
+        try:
+            log = electroloc.read_log(lab, config=electroloc.load_config(cfg))
+            break
+        except ScenarioError as exc:
+            text = str(exc)
+            assert "\n" not in text and text.startswith(f"{lab}: ")
+            m = (re.search(r'(?:add|set) "([^"]+(?:"[^"]*"[^"]*)*?)" (?:to|in) the log: block of ', text)
+                 or re.search(r"map it with log: (\{columns: .*\}) in ", text))
+            assert m, f"no fix in: {text}"
+            change = yaml.safe_load(m.group(1) if m.group(1).startswith("{") else "{" + m.group(1) + "}")
+            change = change.get("log", change) if "columns" not in change or len(change) > 1 else change
+            for key, value in change.items():
+                if isinstance(value, dict):
+                    block.setdefault(key, {}).update(value)
+                else:
+                    block[key] = value
+                fixed.append(key)
+    else:
+        pytest.fail(f"still refused after 20 fixes: {fixed}")
+    assert set(block) == {"comment", "delimiter", "columns", "units_row", "units", "missing"}, fixed
+    assert block["units"] == {"t": "ms", "V": "mm/s", "psi_dot": "deg/s", "I": "mA", "d": "cm", "alpha": "deg"}
+    assert set(block["columns"]) == {"t", "V", "psi_dot", "I", "d", "alpha"}
+    ref = read_log(si, "two-spheres", ("I",))
+    for name in ("t", "V", "psi_dot", "y", "d", "alpha"):
+        np.testing.assert_allclose(getattr(log, name), getattr(ref, name), rtol=1e-14, atol=1e-15, err_msg=name)
+
+
 #: Each classic mistake, alone: (columns written in the lab's way, message after "<file>: ").
 MISTAKES = {
     "ms-read-as-s": (("t",), r"column t: the median time step is 20 s; a log's is under 1 s \(tens of Hz\): is t in "
@@ -222,7 +263,7 @@ MISTAKES = {
                              r"\(0.003\d* A\): is the column in mA instead of A\? add \"units: \{I: mA\}\" to the log: "
                              "block of "),
     "mm/s-read-as-m/s": (("V",), r"line 2, column V: 510.4 m/s is implausible \(a log's \|V\| is at most 10 m/s\): is "
-                                 r"it in cm/s or mm/s\? add \"units: \{V: cm/s\}\""),
+                                 r"it in mm/s or cm/s\? add \"units: \{V: mm/s\}\""),
     "deg-read-as-rad": (("alpha",), r"line 2, column alpha: 35 rad is implausible .*is it in deg\? add "
                                     r"\"units: \{alpha: deg\}\""),
 }
