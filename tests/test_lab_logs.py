@@ -12,7 +12,9 @@ column and says which line of the ``log:`` block fixes it.
 
 from __future__ import annotations
 
+import json
 import math
+import re
 import shutil
 from pathlib import Path
 
@@ -119,24 +121,35 @@ def bench(tmp_path_factory):
     return folder, frame, write_si(frame, folder / "si.csv"), write_lab(frame, folder / "lab.csv")
 
 
-# ----------------------------------------------------------- the lab's file, with only a log: block
-def test_a_lab_log_gives_the_estimates_of_the_si_log_through_the_cli(bench, tmp_path):
-    folder, _, si, lab = bench
-    plain = write_config(tmp_path, "", "plain.yaml")
-    with_block = write_config(tmp_path)
-    a, b = tmp_path / "si", tmp_path / "lab"
-    assert run("estimate", str(si), "--config", str(plain), "--out", str(a)).exit_code == 0
-    result = run("estimate", str(lab), "--config", str(with_block), "--out", str(b))
+@pytest.fixture(scope="module")
+def si_results(bench, tmp_path_factory):
+    """``estimate`` on the SI log with the aquarium's configuration as it is: the reference."""
+    folder = tmp_path_factory.mktemp("si")
+    out = folder / "out"
+    result = run("estimate", str(bench[2]), "--config", str(write_config(folder, "", "plain.yaml")), "--out", str(out))
     assert result.exit_code == 0, result.output
-    assert "501 samples over 10 s (median step 0.02 s), 0 gap(s), 3 sample(s) without a measurement" in result.output
-    si_est, lab_est = pd.read_csv(a / "estimates.csv"), pd.read_csv(b / "estimates.csv")
+    return out
+
+
+def same_estimates(out: Path, reference: Path) -> None:
+    si_est, lab_est = pd.read_csv(reference / "estimates.csv"), pd.read_csv(out / "estimates.csv")
     assert list(si_est.columns) == list(lab_est.columns) and len(si_est) == len(lab_est) == 4 * 501
     pd.testing.assert_frame_equal(lab_est[["observer", "init", "active", "diverged"]],
                                   si_est[["observer", "init", "active", "diverged"]])
     # A unit conversion costs an ulp or two per cell (20 ms * 1e-3 is not 0.02 exactly): far below the noise.
     for c in ("t", "d", "alpha", "d_hat", "alpha_hat", "P_dd", "P_da", "P_aa"):
         np.testing.assert_allclose(lab_est[c], si_est[c], rtol=1e-8, atol=1e-12, err_msg=c)
-    pd.testing.assert_frame_equal(pd.read_csv(b / "table2.csv"), pd.read_csv(a / "table2.csv"), rtol=1e-8)
+    pd.testing.assert_frame_equal(pd.read_csv(out / "table2.csv"), pd.read_csv(reference / "table2.csv"), rtol=1e-8)
+
+
+# ----------------------------------------------------------- the lab's file, with only a log: block
+def test_a_lab_log_gives_the_estimates_of_the_si_log_through_the_cli(bench, si_results, tmp_path):
+    _, _, _, lab = bench
+    out = tmp_path / "lab"
+    result = run("estimate", str(lab), "--config", str(write_config(tmp_path)), "--out", str(out))
+    assert result.exit_code == 0, result.output
+    assert "501 samples over 10 s (median step 0.02 s), 0 gap(s), 3 sample(s) without a measurement" in result.output
+    same_estimates(out, si_results)
 
 
 def test_a_lab_log_gives_the_calibration_of_the_si_log_and_calibrate_infers_the_sensor(tmp_path):
@@ -170,7 +183,7 @@ def test_the_api_reads_a_lab_log_through_the_same_path(bench, tmp_path):
     assert log_size(lab, cfg.log_format).cells == len(lab.read_text().splitlines()) * 6
 
 
-def test_iso_timestamps_are_read_as_seconds_from_the_first_sample(bench, tmp_path):
+def test_iso_timestamps_are_read_as_seconds_from_the_first_sample(bench, si_results, tmp_path):
     _, frame, si, _ = bench
     start = pd.Timestamp("2026-05-01T09:59:59.5")
     stamps = [(start + pd.Timedelta(microseconds=round(t * 1e6))).isoformat(timespec="microseconds") + "+02:00"
@@ -180,6 +193,10 @@ def test_iso_timestamps_are_read_as_seconds_from_the_first_sample(bench, tmp_pat
     log = electroloc.read_log(path, config=cfg)
     np.testing.assert_allclose(log.t, frame["t"], rtol=0, atol=1e-9)
     assert log.t[0] == 0.0
+    out = tmp_path / "iso-out"
+    result = run("estimate", str(path), "--config", str(cfg.path), "--out", str(out))
+    assert result.exit_code == 0, result.output
+    same_estimates(out, si_results)
     # Declared as ms instead: the timestamp is named, with the fix.
     cfg_ms = electroloc.load_config(write_config(tmp_path, LOG_BLOCK, "ms.yaml"))
     with pytest.raises(ScenarioError, match=r"iso.csv: line 5, column t \('Time \(ms\)'\): is an ISO 8601 "):
@@ -214,7 +231,6 @@ def test_the_lab_log_without_its_block_is_refused_with_the_fix(bench, tmp_path):
 def test_following_each_refusal_s_fix_in_turn_reads_the_lab_log(bench, tmp_path):
     """Start from a configuration with no log: block and apply what each refusal says to add, until the lab's
     file is read: every fix is in a message, each message one line with a fix, and the result is the SI log."""
-    import re
 
     import yaml
 
@@ -282,11 +298,11 @@ def test_each_classic_mistake_is_refused_by_the_cli_naming_the_fix(bench, tmp_pa
     cfg = write_config(tmp_path, "")
     out = tmp_path / "out"
     line = refused(run("estimate", str(log), "--config", str(cfg), "--out", str(out)), out)
-    assert __import__("re").match(f"{log}: {MISTAKES[name][1]}", line), line
+    assert re.match(f"{log}: {MISTAKES[name][1]}", line), line
     if name in ("ms-read-as-s", "mA-read-as-A", "deg/s-read-as-rad/s"):
         assert line.endswith(f"to the log: block of {cfg}")
     line = refused(run("calibrate", str(log), "--config", str(cfg), "--out", str(out)), out)
-    assert __import__("re").match(f"{log}: {MISTAKES[name][1]}", line), line
+    assert re.match(f"{log}: {MISTAKES[name][1]}", line), line
 
 
 @pytest.mark.parametrize("name", list(MISTAKES))
@@ -344,10 +360,14 @@ def test_a_units_row_that_disagrees_with_the_block_is_refused(bench, tmp_path):
     _, frame, _, _ = bench
     path = write_lab(frame, tmp_path / "lab.csv")
     cfg = electroloc.load_config(write_config(tmp_path, LOG_BLOCK.replace("psi_dot: deg/s, ", "")))
-    with pytest.raises(ScenarioError, match=r"lab.csv: line 4, column psi_dot \('Yaw rate \(deg/s\)'\): the units row "
-                                            r"says 'deg/s', but the log: block gives rad/s \(the default is\); set "
-                                            r"\"units: \{psi_dot: deg/s\}\" in the log: block of .*cfg.yaml"):
+    message = (r"lab.csv: line 4, column psi_dot \('Yaw rate \(deg/s\)'\): the units row says 'deg/s', but the log: "
+               r"block gives rad/s \(the default is\); set \"units: \{psi_dot: deg/s\}\" in the log: block of "
+               r".*cfg.yaml$")
+    with pytest.raises(ScenarioError, match=message):
         electroloc.read_log(path, config=cfg)
+    out = tmp_path / "out"
+    line = refused(run("calibrate", str(path), "--config", str(cfg.path), "--out", str(out)), out)
+    assert re.search(message, line)
 
 
 def test_the_distance_covered_per_step_is_checked_against_the_sensor_length(tmp_path):
@@ -355,9 +375,13 @@ def test_the_distance_covered_per_step_is_checked_against_the_sensor_length(tmp_
     frame = pd.DataFrame({"t": t, "V": np.full(40, 3.0), "psi_dot": np.zeros(40), "I": np.full(40, 3.3e-3)})
     frame.to_csv(tmp_path / "fast.csv", index=False)
     cfg = electroloc.load_config(write_config(tmp_path, ""))
-    with pytest.raises(ScenarioError, match=r"fast.csv: column t: the robot moves 1.5 m in a median step \(3 m/s for "
-                                            r"0.5 s\), more than the sensor's length \(1 m\)"):
+    message = r"fast.csv: column t: the robot moves 1.5 m in a median step \(3 m/s for 0.5 s\), more than the " \
+              r"sensor's length \(1 m\): the times or the speed are in the wrong unit; is t in ms\? add "
+    with pytest.raises(ScenarioError, match=message):
         electroloc.read_log(tmp_path / "fast.csv", config=cfg)
+    out = tmp_path / "out"
+    line = refused(run("estimate", str(tmp_path / "fast.csv"), "--config", str(cfg.path), "--out", str(out)), out)
+    assert line.startswith(f"{tmp_path / 'fast.csv'}: ") and re.search(message, line), line
     frame["V"] = 1.5  # 0.75 m per step: within the sensor's length
     frame.to_csv(tmp_path / "fast.csv", index=False)
     assert electroloc.read_log(tmp_path / "fast.csv", config=cfg).n_samples == 40
@@ -420,7 +444,7 @@ def test_a_tab_delimiter_is_written_either_way(bench, tmp_path):
 
 
 def test_the_configuration_schema_declares_the_log_block():
-    schema = __import__("json").loads(run("schema", "--config").output)
+    schema = json.loads(run("schema", "--config").output)
     log = schema["properties"]["log"]
     assert set(log["properties"]) == {"columns", "units", "units_row", "comment", "delimiter", "missing"}
     assert log["additionalProperties"] is False and log["properties"]["units_row"]["type"] == "boolean"
