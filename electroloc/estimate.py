@@ -22,9 +22,10 @@ import numpy as np
 
 from . import metrics
 from .errors import ElectrolocError, PluginError, ScenarioError
-from .logs import Log, check_log
+from .logs import Log
 from .motion import StepInputs, wrap_angle
 from .observers.base import FilterProblem, FilterResult, run_filter
+from .plausibility import check_log
 from .plugins import OBSERVER_GROUP, load
 from .scenario import ObserverSpec, Scenario
 
@@ -207,7 +208,7 @@ def estimate(
     ------
     ScenarioError
         No observer uses the log's sensor, or a log read from a file fails a
-        plausibility check (:func:`electroloc.logs.check_log`: a unit read
+        plausibility check (:func:`electroloc.plausibility.check_log`: a unit read
         wrong), whichever way it was read.
     """
     wanted = None if names is None else set(names)

@@ -21,9 +21,21 @@ column):
 * every ``t``, ``V`` and ``psi_dot`` a finite number; a channel cell may be
   empty or ``nan`` (no measurement: the filters predict through that
   sample without an update);
-* the detection channel's typical value must be within a factor 30 of the
-  model's free value: a column in mA instead of A (1000 times off) gets an
-  error saying so.
+* the numbers plausible for a robot (:data:`PLAUSIBILITY`, each threshold
+  with its reason): the median step, the distance per step against the
+  sensor's length, the speed, the yaw rate, the truth angle, and the
+  detection channel within a factor 30 of the model's free value, so that
+  ms read as s, deg/s read as rad/s or mA read as A is refused naming the
+  likely unit.
+
+A lab's own file (its column names, units, a units row, comment lines,
+``;`` or tabs, ``NA`` cells, ISO 8601 times) is read through an observer
+configuration's ``log:`` block (:class:`~electroloc.scenario.LogFormat`):
+``read_log(path, config=cfg)`` is the one path of ``electroloc estimate``,
+``electroloc calibrate`` and the API, and :func:`check_log` makes the
+checks again in :func:`electroloc.estimate` and :func:`electroloc.calibrate`
+for any log read from a file. A refusal names the ``log:`` line that fixes
+it.
 """
 
 from __future__ import annotations
@@ -40,8 +52,17 @@ from typing import Any
 
 import numpy as np
 
-from .errors import ElectrolocError, ScenarioError
+from .errors import ScenarioError
 from .files import MAGIC_BYTES, csv_columns, open_regular, read_limited, refuse_compressed
+from .plausibility import (
+    PLAUSIBILITY,
+    Plausible,
+    check_log,
+    check_scale,
+    expected_free_value,
+    mapping_hint,
+    plausibility_table,
+)
 from .scenario.build import ISO_TIME
 from .scenario.model import LogFormat
 
@@ -175,49 +196,6 @@ def _parse_header(line: str) -> dict[str, Any]:
     return out
 
 
-@dataclass(frozen=True)
-class Plausible:
-    """One plausibility threshold of a log, with why it holds (docs/logs.md, "Plausibility checks")."""
-
-    name: str
-    value: float
-    unit: str
-    rule: str
-    reason: str
-
-
-#: Every plausibility threshold a log is checked against before any work, in one place with its reason.
-PLAUSIBILITY: dict[str, Plausible] = {p.name: p for p in (
-    Plausible("max_step", 1.0, "s", "the median time step is under 1 s",
-              "electric-sense observers sample at tens of Hz (the paper's scenarios at 100 Hz, the aquarium bench "
-              "at 50 Hz); a time column in ms read as s turns a 20 ms step into 20 s"),
-    Plausible("max_travel", 1.0, "sensor length", "the distance covered in a median step (median |V| times the "
-              "median step) is at most the sensor's length (`spacing`)",
-              "the wall's signal changes over about a sensor's length: a robot that moves farther than that "
-              "between two samples cannot be followed by a filter; ms read as s at 0.5 m/s gives 10 m per step"),
-    Plausible("max_speed", 10.0, "m/s", "|V| is at most 10 m/s",
-              "underwater robots move at up to a few m/s; a speed in cm/s or mm/s read as m/s is 100 or 1000 times "
-              "too large"),
-    Plausible("max_yaw_rate", 2 * math.pi, "rad/s", "|psi_dot| is at most 2 pi rad/s (one turn a second)",
-              "a yaw rate in deg/s read as rad/s is 57 times too large: 15 deg/s, a brisk turn, reads as 15 rad/s"),
-    Plausible("max_angle", 2 * math.pi, "rad", "the truth |alpha| is at most 2 pi rad",
-              "an angle in deg read as rad exceeds 2 pi as soon as it exceeds 6.3 deg"),
-    Plausible("max_current_ratio", 30.0, "", "the detection channel's median |value| is within a factor 30 of "
-              "the model's free value",
-              "the wall changes the current by far less (about 15 % at a gap of half a sphere radius) and a "
-              "calibration's gain by a few %; mA read as A is 1000 times off"),
-)}
-
-def plausibility_table() -> str:
-    """The Markdown table of :data:`PLAUSIBILITY` that ``docs/logs.md`` holds (checked by ``tests/test_docs.py``)."""
-    rows = ["| check | threshold | why |", "|---|---|---|"]
-    for p in PLAUSIBILITY.values():
-        value = "2 pi" if p.value == 2 * math.pi else f"{p.value:g}"
-        cells = [f"`{p.name}`: {p.rule}", f"{value} {p.unit}".strip(), p.reason]
-        rows.append("| " + " | ".join(c.replace("|", "\\|") for c in cells) + " |")
-    return "\n".join(rows)
-
-
 #: What a time cell in ISO 8601 looks like (2024-05-01T12:00:00.020Z), to say how to read it.
 _ISO = re.compile(r"^\d{4}-\d{2}-\d{2}[T ]\d{2}:\d{2}(:\d{2}(\.\d+)?)?(Z|[+-]\d{2}:?\d{2})?$")
 #: Cell texts acquisition programs write for a missing sample (``missing:`` reads them as such).
@@ -260,14 +238,6 @@ def _shown_column(name: str, i: int) -> str:
     return f"'{name}'" if _printable(name) else f"number {i + 1}"
 
 
-def _mapping_hint(fmt: LogFormat | None, what: str) -> str:
-    """Where ``what`` (``units: {t: ms}``) goes: the configuration's log: block, or how to get one."""
-    if fmt is not None and fmt.source:
-        return f'add "{what}" to the log: block of {fmt.source}'
-    return (f'convert it, or read the log with a configuration (read_log(path, config=...)) whose log: block says '
-            f'"{what}"')
-
-
 def _for_config(config, sensor, channels, free_value, detection):
     """The sensor, channels, free value and detection channel a configuration gives a log."""
     from .plugins import load_sensor
@@ -285,31 +255,6 @@ def _for_config(config, sensor, channels, free_value, detection):
     if free_value is None:
         free_value = expected_free_value(config, sensor)
     return sensor, tuple(channels), free_value, detection
-
-
-def expected_free_value(config, sensor: str) -> float | None:
-    """The far-field value (A) of ``sensor``'s detection channel that a log's currents are checked against.
-
-    That of the first observer on ``sensor``: its model's through its
-    calibration (a symbolic model with ``free_value: model``) or the value
-    it is given; without an observer (a calibration's configuration), the
-    symbolic model's at the configuration's nominal parameters. None when
-    none is known (a tabulated model).
-    """
-    from .plugins import load_sensor
-
-    model = load_sensor(sensor)
-    spec = next((o for o in config.observers if o.sensor == sensor), None)
-    if spec is not None:
-        if spec.free_value == "given" and model.detection in spec.given_free:
-            return float(spec.given_free[model.detection])
-        if spec.free_value == "model" and model.supports("symbolic"):
-            return float(spec.bound_sensor().free_values()[model.channels.index(model.detection)])
-        return None
-    if model.supports("symbolic"):
-        bound = model.bind(model.check_params(config.sensor_params(sensor)))
-        return float(bound.free_values()[model.channels.index(model.detection)])
-    return None
 
 
 def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str] | None = None,
@@ -462,14 +407,14 @@ def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str
             what = "must be finite" if np.isinf(values[i]) else "is not a number"
             if name == "t" and _ISO.match(str(raw.iloc[i])):
                 what = (f"is an ISO 8601 timestamp, not a number of {fmt.units.get('t', 's')}; "
-                        + _mapping_hint(fmt, "units: {t: iso8601}"))
+                        + mapping_hint(fmt, "units: {t: iso8601}"))
             elif i == 0 and not fmt.units_row and _is_unit(str(raw.iloc[i])):
-                what += f" (a units row? {_mapping_hint(fmt, 'units_row: true')})"
+                what += f" (a units row? {mapping_hint(fmt, 'units_row: true')})"
             elif allow_nan and str(raw.iloc[i]).lower() in _MISSING_WORDS:
                 what += (f" (no measurement? "
-                         f"{_mapping_hint(fmt, 'missing: [' + repr(str(raw.iloc[i])) + ']')})")
+                         f"{mapping_hint(fmt, 'missing: [' + repr(str(raw.iloc[i])) + ']')})")
             elif str(raw.iloc[i])[:1] in ("#", "%") and not fmt.comment:
-                what += f" (a comment line? {_mapping_hint(fmt, 'comment: ' + repr(str(raw.iloc[i])[0]))})"
+                what += f" (a comment line? {mapping_hint(fmt, 'comment: ' + repr(str(raw.iloc[i])[0]))})"
             elif fmt.delimiter != "," and "," in str(raw.iloc[i]) and not any(ch.isalpha() for ch in str(raw.iloc[i])):
                 what += " (a decimal comma? write numbers with a decimal point)"
             raise ScenarioError(file, f"{line_of(i)}, {where(name)}", what)
@@ -572,14 +517,14 @@ def _check_header_format(data: bytes, start: int, skip: int, file: str, fmt: Log
     at = f"line {skip + 1}"
     if line.lstrip().startswith(b"#") and not fmt.comment:
         raise ScenarioError(file, at, "the header line starts with '#': the file has more than one comment line; "
-                            + _mapping_hint(fmt, "comment: '#'"))
+                            + mapping_hint(fmt, "comment: '#'"))
     mark = fmt.delimiter.encode("utf-8")
     if mark not in line:
         for other, shown_as in ((b";", "';'"), (b"\t", "tab"), (b",", "','")):
             if other != mark and other in line:
                 raise ScenarioError(file, at, f"the header line has no {_DELIMITER_NAMES[fmt.delimiter]} but "
                                               f"{_DELIMITER_NAMES[other.decode()]}; "
-                                    + _mapping_hint(fmt, f"delimiter: {shown_as}"))
+                                    + mapping_hint(fmt, f"delimiter: {shown_as}"))
 
 
 def _units_row(data: bytes, start: int, skip: int, file: str, delimiter: str) -> list[str]:
@@ -654,93 +599,6 @@ def _iso_seconds(cells: np.ndarray, at: Callable[[int], str], file: str) -> np.n
     first = times[0]
     # Whole microseconds, then seconds: exact to the microsecond, whatever the clock's date.
     return np.array([(v - first) // _MICROSECOND for v in times], dtype=np.float64) * 1e-6
-
-
-def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacing: float | None = None,
-              detection: str | None = None, free_value: float | None = None, log_format: LogFormat | None = None,
-              line_of: Callable[[int], str] | None = None, where: Callable[[str], str] | None = None) -> None:
-    """Refuse a log whose numbers are implausible for the robot (a unit read wrong), before any work.
-
-    Every threshold is in :data:`PLAUSIBILITY`, with its reason. ``estimate``
-    and ``calibrate`` (the commands and the functions) call it on every log
-    read from a file, so that a log read without its configuration is
-    checked all the same.
-
-    Parameters
-    ----------
-    log : Log
-    config : Scenario, optional
-        Gives the sensor's length (``spacing``), the free value and the
-        ``log:`` block the hints name, where the keywords do not.
-    line_of, where : callable, optional
-        A row's file line and a column's name in messages (default: ``row
-        N`` and ``column NAME``).
-
-    Raises
-    ------
-    ScenarioError
-        One line naming the file, the line (where one sample is at fault),
-        the column, the likely unit and the ``log:`` line that fixes it.
-    """
-    if config is not None:
-        spacing = float(config.params["spacing"]) if spacing is None else spacing
-        log_format = config.log_format if log_format is None else log_format
-        if free_value is None:
-            from .plugins import load_sensor
-
-            name = sensor or log.sensor
-            try:
-                free_value = expected_free_value(config, name)
-            except ElectrolocError:
-                free_value = None
-            detection = detection or load_sensor(name).detection
-    fmt = log_format
-    line_of = line_of or (lambda i: f"row {i + 1}")
-    where = where or (lambda name: f"column {name}")
-    file = log.path
-    limits = PLAUSIBILITY
-    declared = fmt.units if fmt is not None else {}
-
-    def fix(name: str, unit: str) -> str:
-        return _mapping_hint(fmt, f"units: {{{name}: {unit}}}")
-
-    checks: list[tuple[str, np.ndarray, Plausible, str, tuple[str, ...]]] = [
-        ("V", np.abs(log.V), limits["max_speed"], "m/s", ("cm/s", "mm/s")),
-        ("psi_dot", np.abs(log.psi_dot), limits["max_yaw_rate"], "rad/s", ("deg/s",))]
-    if log.alpha is not None:
-        checks.append(("alpha", np.abs(log.alpha), limits["max_angle"], "rad", ("deg",)))
-    for name, values, limit, si, likely in checks:
-        flat = values.reshape(values.shape[0], -1).max(axis=1)
-        if flat.max() > limit.value:
-            i = int(np.argmax(flat > limit.value))
-            if name in declared and declared[name] != si:
-                hint = f"; check its unit (the log: block says {declared[name]})"
-            else:
-                if len(likely) > 1:  # the unit that brings the median nearest the 1 m/s a robot typically moves at
-                    from .scenario.quantities import UNITS
-
-                    typical = float(np.median(flat)) or float(flat.max())
-                    likely = tuple(sorted(likely, key=lambda u: abs(math.log10(typical * UNITS[si][u]))))
-                hint = f": is it in {' or '.join(likely)}? {fix(name, likely[0])}"
-            raise ScenarioError(file, f"{line_of(i)}, {where(name)}",
-                                f"{flat[i]:.4g} {si} is implausible (a log's {limit.rule}){hint}")
-    if log.n_samples >= 2:
-        step = float(np.median(np.diff(log.t)))
-        speed = float(np.median(np.abs(log.V)))
-        suspect_ms = declared.get("t", "s") == "s"
-        if step >= limits["max_step"].value:
-            raise ScenarioError(file, where("t"), f"the median time step is {step:.4g} s; a log's is under "
-                                f"{limits['max_step'].value:g} s (tens of Hz)"
-                                + (f": is t in ms? {fix('t', 'ms')}" if suspect_ms else "; check its unit"))
-        if spacing is not None and speed * step > limits["max_travel"].value * spacing:
-            raise ScenarioError(file, where("t"), f"the robot moves {speed * step:.3g} m in a median step "
-                                f"({speed:.3g} m/s for {step:.4g} s), more than the sensor's length ({spacing:g} m): "
-                                "the times or the speed are in the wrong unit"
-                                + (f"; is t in ms? {fix('t', 'ms')}" if suspect_ms and step > 1e-3 else ""))
-    if free_value is not None and detection is not None and detection in log.channels:
-        check_scale(log, detection, free_value, fmt, where(detection))
-
-
 
 
 def parse_floats(cells: np.ndarray) -> np.ndarray:
@@ -1129,52 +987,6 @@ def _read_parquet(fh, file: str):
     # A null cell is a missing value, like an empty CSV cell (not the text "None").
     frame = frame.astype(object).where(frame.notna(), "").astype(str)
     return frame, header
-
-
-def check_scale(log: Log, detection: str, free_value: float, log_format: LogFormat | None = None,
-                where: str | None = None) -> None:
-    """Refuse a detection channel whose typical value is far from the model's free value (a unit error).
-
-    Parameters
-    ----------
-    log_format : LogFormat, optional
-        The ``log:`` block the log was read with: the unit it declares for
-        the channel, and the file the fix names.
-    where : str, optional
-        The column as messages name it (default ``column <detection>``).
-
-    Raises
-    ------
-    ScenarioError
-        The median is more than :data:`PLAUSIBILITY` ``max_current_ratio``
-        times off; the message gives the factor and, where a unit explains
-        it (mA read as A), that unit and the ``log:`` line that fixes it.
-    """
-    from .scenario.quantities import UNITS
-
-    if free_value == 0:
-        return
-    j = log.channels.index(detection)
-    values = log.y[..., j]
-    values = values[np.isfinite(values)]
-    if values.size == 0:
-        return
-    median = float(np.median(np.abs(values)))
-    ratio = median / abs(free_value)
-    limit = PLAUSIBILITY["max_current_ratio"].value
-    if 1 / limit <= ratio <= limit:
-        return
-    declared = (log_format.units.get(detection, "A") if log_format is not None else "A")
-    factor = UNITS["A"].get(declared, 1.0)
-    hint = ""
-    for unit, f in UNITS["A"].items():
-        if unit != declared and unit != "µA" and 0.3 <= f * ratio / factor <= 3:
-            hint = (f": is the column in {unit} instead of {declared}? "
-                    + _mapping_hint(log_format, f"units: {{{detection}: {unit}}}"))
-            break
-    raise ScenarioError(log.path, where or f"column {detection}",
-                        f"its typical value ({median:.3g}) is {ratio:.3g} times the model's free value "
-                        f"({free_value:.3g} A){hint or '; check the unit (A) and the sensor parameters'}")
 
 
 def describe(log: Log) -> str:

@@ -71,13 +71,13 @@ def test_marked_tables_are_the_generated_ones():
 
 
 def test_the_plausibility_table_is_the_declared_one():
-    """docs/logs.md's table of plausibility checks is :data:`electroloc.logs.PLAUSIBILITY`, generated."""
-    from electroloc.logs import plausibility_table
+    """docs/logs.md's table of plausibility checks is :data:`electroloc.plausibility.PLAUSIBILITY`, generated."""
+    from electroloc.plausibility import plausibility_table
 
     m = PLAUSIBILITY.search(LOGS_DOC.read_text(encoding="utf-8"))
     assert m, "docs/logs.md has no <!-- plausibility --> table"
     assert m.group("body").rstrip("\n") == plausibility_table(), (
-        "docs/logs.md: the plausibility table differs from electroloc.logs.PLAUSIBILITY; run "
+        "docs/logs.md: the plausibility table differs from electroloc.plausibility.PLAUSIBILITY; run "
         "`python tests/test_docs.py` and review the diff")
 
 
@@ -246,7 +246,7 @@ def test_no_reference_to_private_notes():
 if __name__ == "__main__":
     # Rewrite the generated tables of docs/scenarios.md and docs/logs.md from the declarations.
     sys.path.insert(0, str(ROOT))
-    from electroloc.logs import plausibility_table
+    from electroloc.plausibility import plausibility_table
 
     for doc in KEY_DOCS:
         old = doc.read_text(encoding="utf-8")

@@ -30,7 +30,8 @@ from click.testing import CliRunner
 import electroloc
 from electroloc import ScenarioError
 from electroloc.cli import main
-from electroloc.logs import PLAUSIBILITY, check_log, log_size, read_log
+from electroloc.logs import log_size, read_log
+from electroloc.plausibility import PLAUSIBILITY, check_log
 
 AQUARIUM = Path(__file__).resolve().parent.parent / "examples" / "aquarium"
 #: Lab name, unit, factor from SI to the lab's unit, for each of electroloc's columns.

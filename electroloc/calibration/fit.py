@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import ElectrolocError, ScenarioError
-from ..logs import check_log
+from ..plausibility import check_log
 
 __all__ = ["CALIBRATION_PARAMETERS", "Calibration", "calibrate"]
 

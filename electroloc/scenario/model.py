@@ -290,6 +290,9 @@ class Scenario:
     input_files : tuple of str
         Every file the scenario reads besides itself (inputs CSV,
         calibrations), for provenance and for ``--force``'s safety check.
+    log_format : LogFormat
+        A configuration's ``log:`` block: how its logs are written
+        (electroloc's own format by default, and always for a scenario).
     """
 
     path: str
