@@ -479,3 +479,22 @@ def test_calibrate_needs_sensor_when_the_configuration_names_several(tmp_path):
     none.write_text("name: none\nnoise: {I: 3.3e-7}\n")
     line = refused(run("calibrate", str(log), "--config", str(none), "--out", str(out)), out)
     assert line.startswith(f"--sensor: {none} has no observer to name the sensor; say which one to calibrate")
+
+
+def test_a_parquet_lab_log_takes_the_block_s_columns_and_units(bench, tmp_path):
+    pytest.importorskip("pyarrow")
+    _, frame, si, _ = bench
+    lab = pd.DataFrame({LAB[c][0]: frame[c] * LAB[c][2] for c in frame.columns})
+    lab.to_parquet(tmp_path / "lab.parquet", index=False)
+    cfg = electroloc.load_config(write_config(tmp_path))
+    log = electroloc.read_log(tmp_path / "lab.parquet", config=cfg)
+    ref = read_log(si, "two-spheres", ("I",))
+    for name in ("t", "V", "psi_dot", "y", "d", "alpha"):
+        np.testing.assert_allclose(getattr(log, name), getattr(ref, name), rtol=1e-14, atol=1e-15, err_msg=name)
+    lab.rename(columns={"Time (ms)": "t"}).to_parquet(tmp_path / "plain.parquet", index=False)
+    with pytest.raises(ScenarioError, match=r"plain.parquet: column t: the log: block of .*cfg.yaml maps it to "
+                                            r"'Time \(ms\)', which is not in the file's header$"):
+        electroloc.read_log(tmp_path / "plain.parquet", config=cfg)
+    plain_cfg = electroloc.load_config(write_config(tmp_path, "", "plain.yaml"))
+    with pytest.raises(ScenarioError, match=r"plain.parquet: column V: missing; did you mean 'Speed \(mm/s\)'\?"):
+        electroloc.read_log(tmp_path / "plain.parquet", config=plain_cfg)
