@@ -766,6 +766,81 @@ def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | Non
     _progress(f"wrote {out}")
 
 
+#: The commands a study file may run (electroloc.reproduce.COMMANDS), by their command-line names.
+_STUDY_RESERVED = ("out", "force", "config", "scenarios", "log", "sweep_file", "folder")
+
+
+def _study_options(ctx: click.Context) -> dict:
+    """Per command a study may run, its options as a study names them (``runs``, ``figure-format``)."""
+    from .reproduce import COMMANDS, OptionShape
+
+    shapes: dict[str, dict[str, OptionShape]] = {}
+    for name in COMMANDS:
+        command = main.get_command(ctx, name)
+        assert command is not None  # the study's commands are this group's
+        own = shapes[name] = {}
+        for param in command.params:
+            if not isinstance(param, click.Option) or param.name in _STUDY_RESERVED:
+                continue
+            flag = max((o for o in param.opts if o.startswith("--")), key=len)
+            own[flag[2:]] = OptionShape(flag, bool(param.is_flag), bool(param.multiple))
+    return shapes
+
+
+@main.command()
+@click.argument("study", required=False, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="The study's folder: every entry writes its own subfolder of it.")
+@click.option("--force", is_flag=True, help="Replace the entries' subfolders of OUT that exist and are not empty.")
+@click.pass_context
+def reproduce(ctx: click.Context, study: Path | None, out: Path, force: bool) -> None:
+    """Run a study: a list of electroloc commands, each into its own subfolder of OUT (docs/reproduce.md).
+
+    STUDY (default scenarios/reproduction.yaml, the paper's reproduction,
+    from a clone of the repository) lists entries: a command (simulate,
+    observe, observability, validate, calibrate, estimate), its inputs and
+    options, and its subfolder of OUT. The whole study is checked first
+    (its keys, every input file, every option, every scenario and
+    configuration, every output folder): bad input writes nothing. Then
+    each entry runs as the command typed by hand would, with its own
+    run.json (`electroloc rerun OUT/<subfolder>` replays it), and a line
+    says which entry is running.
+    """
+    from .publish import check_out_dir
+    from .reproduce import DEFAULT_STUDY, load_study
+    from .scenario import load_config, load_scenario
+
+    if study is None:
+        study = Path(DEFAULT_STUDY)
+        if not study.is_file():
+            raise ElectrolocError(f"no STUDY given, and {DEFAULT_STUDY} (the paper's reproduction) is not in this "
+                                  "folder; run from a clone of the repository, or name a study file")
+    spec = load_study(study, _study_options(ctx))
+    prepared = []
+    for entry in spec.entries:
+        command = main.get_command(ctx, entry.command)
+        assert command is not None
+        args = entry.arguments(out, force)
+        try:
+            with command.make_context(entry.command, list(args), parent=ctx) as checked:
+                params = dict(checked.params)
+        except click.ClickException as exc:
+            raise ElectrolocError(f"{study}: {entry.where}: {exc.format_message()}") from None
+        for path in entry.scenarios:
+            load_scenario(path)
+        if entry.config is not None:
+            load_config(entry.config, sensor=params.get("sensor") if entry.command == "calibrate" else None)
+        check_out_dir(out / entry.out, force)
+        prepared.append((entry, command, args))
+    _progress(f"reproduce {spec.name}: {len(prepared)} commands into {out}")
+    for number, (entry, command, args) in enumerate(prepared, 1):
+        _progress(f"[{number}/{len(prepared)}] electroloc {entry.command} -> {out / entry.out}")
+        with command.make_context(entry.command, list(args), parent=ctx) as sub:
+            command.invoke(sub)
+        ctx.meta.pop(_CLAIM, None)  # the entry's claim ended with it
+    _progress(f"reproduced {spec.name} into {out}")
+
+
 @main.command()
 @click.argument("folder", type=click.Path(file_okay=False, path_type=Path))
 @out_option
