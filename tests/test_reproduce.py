@@ -119,7 +119,8 @@ def test_an_entry_of_a_study_can_be_rerun_like_the_command(tmp_path):
 
 @pytest.mark.parametrize("change, message", [
     (lambda s: s.update(entriez=s.pop("entries")), "unknown key 'entriez'; did you mean 'entries'?"),
-    (lambda s: s["entries"][1].update(comand="observe"), "entries[1].comand: unknown key 'comand'; did you mean 'command'?"),
+    (lambda s: s["entries"][1].update(comand="observe"), "entries[1].comand: unknown key 'comand'; did you mean "
+                                                          "'command'?"),
     (lambda s: s["entries"][2]["options"].update(runz=3), "entries[2].options.runz: unknown key 'runz'; did you mean "
                                                            "'runs'?"),
     (lambda s: s["entries"][2]["options"].update(runs=0), "entries[2]: Invalid value for '--runs'"),
