@@ -164,6 +164,7 @@ class Estimation:
     log: Log
     runs: Mapping[str, ObserverRun]
     warnings: tuple[str, ...] = field(default=())
+    notes: tuple[str, ...] = field(default=())
 
     @property
     def scenario(self) -> Scenario:
@@ -214,6 +215,7 @@ def estimate(
         raise ScenarioError(config.path, "observers", f"no observer uses the log's sensor '{log.sensor}'")
     runs = {}
     warnings: list[str] = []
+    notes: list[str] = []
     for gap_index, length in log.gaps()[:3]:
         warnings.append(f"{log.path or 'log'}: a gap of {length:.3g} s after t = {log.t[gap_index]:.4g} s; the "
                         "filters predict through it")
@@ -225,17 +227,9 @@ def estimate(
         x0 = np.array(spec.initial_estimates, dtype=np.float64)
         start = np.broadcast_to(start, (len(x0),)).copy() if start.size == 1 else start
         result = run_filter(filt, log.y, x0, spec.matrix("P0"), start)
-        if np.any(start == config.detection.persistence - 1):  # the earliest sample detection can happen at
-            j = sensor.channels.index(sensor.model.detection)
-            first = float(np.nanmedian(np.atleast_2d(
-                log.y[:5].reshape(min(5, log.n_samples), -1, len(sensor.channels))[..., j])))
-            warnings.append(
-                f"observer {spec.name}: the wall was 'detected' at the first sample: "
-                f"the log's {sensor.model.detection} "
-                f"({first:.6g} A) already departs from the observer's free value "
-                f"({float(np.asarray(sensor.free_values())[j]):.6g} A) by more than the threshold. If the robot starts "
-                "far from the wall, the free value is wrong: calibrate the sensor (electroloc calibrate) or set "
-                "free_value")
+        line, expected = _first_sample_detection(config, spec, sensor, log, start)
+        if line is not None:
+            (notes if expected else warnings).append(line)
         runs[spec.name] = ObserverRun(spec, result, start, np.asarray(sensor.free_values()))  # type: ignore[arg-type]  # keep=True: a result
         if progress is not None:
             when = metrics.detection_time(log.t, start[0])
@@ -243,9 +237,49 @@ def estimate(
             progress(f"observed {config.name}/{spec.name} ({spec.filter} on {spec.sensor}, "
                      f"{len(x0)} initial estimate(s)): {detected}")
     if progress is not None:
+        for n in notes:
+            progress(f"note: {n}")
         for w in warnings:
             progress(f"warning: {w}")
-    return Estimation(config, log, runs, tuple(warnings))
+    return Estimation(config, log, runs, tuple(warnings), tuple(notes))
+
+
+def _first_sample_detection(config: Scenario, spec: ObserverSpec, sensor, log: Log,
+                            start: np.ndarray) -> tuple[str | None, bool]:
+    """The line to report about a detection at the earliest sample it can latch at, and whether it was expected.
+
+    With a persistence of ``k`` samples, detection latches at sample
+    ``k - 1`` at the earliest (t = (k - 1) dt from the log's start). A
+    detection there says the log departs from the observer's free value
+    from the start: a wrong free value if the robot starts far from the
+    wall. An observer that declares ``expect_false_detection`` is
+    uncalibrated on purpose: that is a note; without such a detection it
+    is a warning (the declaration no longer holds).
+    """
+    earliest = config.detection.persistence - 1
+    fired = np.asarray(start)[np.asarray(start) < log.n_samples]  # no detection is the index T
+    at_first = bool(np.any(fired == earliest))
+    if not at_first and not spec.expect_false_detection:
+        return None, False
+    if not at_first:
+        when = (f"at sample {int(fired.min())} (t = {float(log.t[int(fired.min())]):.4g} s)" if fired.size
+                else "never")
+        return (f"observer {spec.name}: declares expect_false_detection, but detection came {when}, not at sample "
+                f"{earliest}, the earliest; the free value may be calibrated now: remove the key"), False
+    j = sensor.channels.index(sensor.model.detection)
+    rows = min(earliest + 1, log.n_samples)
+    seen = float(np.nanmedian(np.atleast_2d(log.y[:rows].reshape(rows, -1, len(sensor.channels))[..., j])))
+    free = float(np.asarray(sensor.free_values())[j])
+    when = (f"at sample {earliest} (t = {float(log.t[earliest]):.4g} s), the earliest a detection with persistence "
+            f"{config.detection.persistence} can latch")
+    if spec.expect_false_detection:
+        return (f"observer {spec.name} is uncalibrated on purpose (expect_false_detection): as expected, it "
+                f"'detected' the wall {when}: the log's {sensor.model.detection} ({seen:.6g} A) departs from its "
+                f"free value ({free:.6g} A) by more than the threshold from the start"), True
+    return (f"observer {spec.name}: the wall was 'detected' {when}: the log's {sensor.model.detection} ({seen:.6g} A) "
+            f"already departs from the observer's free value ({free:.6g} A) by more than the threshold. If the robot "
+            "starts far from the wall, the free value is wrong: calibrate the sensor (electroloc calibrate) or set "
+            "free_value (or, if it is uncalibrated on purpose, expect_false_detection: true)"), False
 
 
 def estimates_table(estimations: Sequence[Estimation]):

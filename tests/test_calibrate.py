@@ -249,10 +249,11 @@ def test_calibrate_writes_the_file_that_estimate_applies(files, tmp_path):
     est_out = tmp_path / "est"
     result = CliRunner().invoke(main, ["estimate", str(log_path), "--config", str(config), "--out", str(est_out)])
     assert result.exit_code == 0, result.output
-    assert "first sample" not in result.output
+    assert "'detected'" not in result.output
     plain = CliRunner().invoke(main, ["estimate", str(log_path), "--config", str(tmp_path / "cfg.yaml"),
                                       "--out", str(tmp_path / "plain")])
-    assert "detected' at the first sample" in plain.output  # uncalibrated, the 2 % gain looks like a wall
+    assert "warning: observer O1: the wall was 'detected' at sample 0 (t = 0 s)" in plain.output  # uncalibrated,
+    # the 2 % gain looks like a wall
 
 
 @pytest.mark.parametrize("change, message", [

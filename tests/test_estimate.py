@@ -282,3 +282,65 @@ observers:
         anees[r.spec.name] = float(np.mean(r.consistency.anees[live]))
     assert 1.5 < anees["modelled"] < 2.6
     assert anees["ignored"] > 100
+
+
+# ------------------------------------------------------- expected false detection
+FALSE_DETECTION = """
+name: uncalibrated
+duration: 3.0
+dt: 0.01
+seed: 2
+state: {d: 3.0, alpha: 0.4}
+inputs: {V: 0.5, psi_dot: 0.0}
+noise: {I: 1.0e-8}
+detection: {mode: relative, threshold: 8.0e-4, persistence: 3}
+truth:
+  two-spheres: {model: two-spheres, gain: {I: 1.01}}
+observers:
+  - name: Raw
+    sensor: two-spheres
+    initial_estimates: [[2.5, 0.1]]
+"""
+
+
+@pytest.mark.parametrize("declared", [False, True])
+def test_a_detection_at_the_earliest_sample_names_the_sample_and_is_a_note_when_expected(tmp_path, declared):
+    path = tmp_path / "s.yaml"
+    path.write_text(FALSE_DETECTION + ("    expect_false_detection: true\n" if declared else ""))
+    result = CliRunner().invoke(main, ["observe", str(path), "--out", str(tmp_path / "out"), "--no-figures"])
+    assert result.exit_code == 0, result.output
+    # A 1 % gain is 12 thresholds: detection latches at sample 2 (t = 0.02 s), the earliest with persistence 3.
+    assert "detection at t = 0.02 s" in result.output
+    lines = [line for line in result.output.splitlines() if "'detected'" in line]
+    assert len(lines) == 1
+    assert "at sample 2 (t = 0.02 s), the earliest a detection with persistence 3 can latch" in lines[0]
+    assert "first sample" not in lines[0]
+    if declared:
+        assert lines[0].startswith("note: observer Raw is uncalibrated on purpose (expect_false_detection)")
+        assert "warning:" not in result.output
+    else:
+        assert lines[0].startswith("warning: observer Raw: the wall was 'detected' at sample 2")
+        assert "expect_false_detection: true" in lines[0]
+
+
+def test_an_expected_false_detection_that_does_not_happen_is_a_warning(tmp_path):
+    path = tmp_path / "s.yaml"
+    calibrated = FALSE_DETECTION.replace("gain: {I: 1.01}", "gain: {I: 1.0}")
+    path.write_text(calibrated + "    expect_false_detection: true\n")
+    sc = electroloc.load_scenario(path)
+    est = observe(electroloc.simulate(sc)).estimations["two-spheres"]
+    assert est.notes == ()
+    assert len(est.warnings) == 1
+    assert est.warnings[0].startswith("observer Raw: declares expect_false_detection, but detection came at sample "
+                                      "235 (t = 2.35 s), not at sample 2, the earliest")  # the wall itself
+
+
+def test_expect_false_detection_is_true_or_false(tmp_path):
+    path = tmp_path / "s.yaml"
+    path.write_text(FALSE_DETECTION + "    expect_false_detection: 1\n")
+    with pytest.raises(electroloc.ScenarioError, match=r"observers\[0\]\.expect_false_detection: must be true or "
+                                                       r"false, got an integer 1"):
+        electroloc.load_scenario(path)
+    path.write_text(FALSE_DETECTION + "    expect_false_detecton: true\n")
+    with pytest.raises(electroloc.ScenarioError, match="did you mean 'expect_false_detection'"):
+        electroloc.load_scenario(path)

@@ -147,9 +147,9 @@ def test_the_observer_compares_with_the_free_value_it_chose(tmp_path, choice):
     assert run.free_values[0] == pytest.approx(expected, rel=1e-12)
     # A 1 % gain puts the log 12 thresholds (8e-4) away from the model's own I_0: it "detects" at once.
     if choice == "model":
-        assert run.start[0] == 0 and any("detected' at the first sample" in w for w in est.warnings)
+        assert run.start[0] == 0 and any("the wall was 'detected' at sample 0 (t = 0 s)" in w for w in est.warnings)
     else:
-        assert run.start[0] > 100 and not any("first sample" in w for w in est.warnings)
+        assert run.start[0] > 100 and not any("'detected'" in w for w in est.warnings)
 
 
 def test_a_configuration_cannot_choose_the_truths_free_value(tmp_path):

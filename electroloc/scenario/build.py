@@ -749,5 +749,6 @@ def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odo
                    Key("psi_dot", "number", "rad/s", minimum=0.0, maximum=100.0)),
         )
     given = free_value if isinstance(free_value, Mapping) else {}
+    expected = r.value(keys["expect_false_detection"])
     return ObserverSpec(name, sensor_name, filter_name, tuple(estimates), P0, Q, R, dict(options), values, response,
-                        "given" if given else free_value, input_noise, calibration, given)
+                        "given" if given else free_value, input_noise, calibration, given, expected)

@@ -158,6 +158,9 @@ class ObserverSpec:
         inputs (m/s, rad/s).
     calibration : str or None
         The calibration file applied, if any.
+    expect_false_detection : bool
+        The observer is uncalibrated on purpose: a detection at the
+        earliest sample is expected (a note), not a warning.
     """
 
     name: str
@@ -174,6 +177,7 @@ class ObserverSpec:
     input_noise: tuple[float, float] = (0.0, 0.0)
     calibration: str | None = None
     given_free: Mapping[str, float] = field(default_factory=dict)
+    expect_false_detection: bool = False
 
     def matrix(self, which: str) -> np.ndarray:
         """``P0``, ``Q`` or ``R`` as a float64 array."""

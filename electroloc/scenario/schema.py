@@ -43,7 +43,7 @@ class Key:
     name : str
     kind : str
         ``number``, ``integer``, ``string``, ``name``, ``choice``,
-        ``mapping``, ``list``, ``signal``, ``matrix``, ``file`` or ``any``.
+        ``mapping``, ``list``, ``signal``, ``matrix``, ``file``, ``boolean`` or ``any``.
     unit : str
         SI unit of a number (``rad`` makes it an angle).
     default : object
@@ -199,6 +199,10 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
         Key("input_noise", "mapping", default=None,
             doc="`{V, psi_dot}` standard deviations (m/s, rad/s) the filter assumes on the measured inputs; "
                 "default the `odometry` sigmas"),
+        Key("expect_false_detection", "boolean", default=False,
+            doc="`true` for an observer uncalibrated on purpose: its detection at the earliest sample (the free "
+                "value is off by more than the threshold) is expected, and reported as a `note:`, not a "
+                "`warning:`; a later detection is then a warning"),
     ),
     "observability": (
         Key("order", "integer", default=1, doc="highest Lie-derivative order", minimum=1, maximum=4),
@@ -322,6 +326,10 @@ class Reader:
             return integer(self.file, self.key(key.name), raw, key)
         if key.kind in ("string", "name", "choice", "file"):
             return string(self.file, self.key(key.name), raw, key)
+        if key.kind == "boolean":
+            if not isinstance(raw, bool):
+                raise self.error(key.name, f"must be true or false, got {_kind(raw)} {shown(raw)}")
+            return raw
         raise AssertionError(key.kind)  # pragma: no cover
 
     def sub(self, name: str, default: Any = REQUIRED) -> Reader:
@@ -420,7 +428,7 @@ def markdown_table(name: str, skip: Sequence[str] = ()) -> str:
     checks it, and ``python tests/test_docs.py`` rewrites the tables).
     """
     kinds = {"string": "text", "choice": "text", "name": "name", "signal": "number or signal", "file": "file name",
-             "any": "text or mapping"}
+             "any": "text or mapping", "boolean": "true or false"}
 
     def fmt(value: float) -> str:
         if value == TWO_PI:
@@ -442,7 +450,9 @@ def markdown_table(name: str, skip: Sequence[str] = ()) -> str:
             return "required"
         if value is None:
             return "see meaning" if "default" in key.doc else "none"
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
+        if isinstance(value, bool):
+            return f"`{str(value).lower()}`"
+        if not isinstance(value, (int, float)):
             return "`\"\"`" if value == "" else f"`{value}`" if isinstance(value, str) else f"`{value!r}`"
         return f"`{fmt(value)}`"
 
@@ -487,6 +497,8 @@ def json_schema() -> dict[str, Any]:
                 out["maximum"] = key.maximum
         elif key.kind == "choice":
             out = {"enum": list(key.choices)}
+        elif key.kind == "boolean":
+            out = {"type": "boolean"}
         elif key.kind in ("string", "name", "file"):
             out = {"type": "string"}
         elif key.kind == "mapping":

@@ -25,8 +25,9 @@ observers:
     initial_estimates: [[2.5, 0.5], [2.5, -0.5]]
     P0: [1.0, 1.0]
     Q: [1.0e-4, 1.0e-4]
-  - name: Ofk1-raw
+  - name: Ofk1-raw       # the same observer without the calibration, for comparison
     sensor: two-spheres
+    expect_false_detection: true   # uncalibrated on purpose: its I_0 is off, so it 'detects' at once
     initial_estimates: [[2.5, 0.5], [2.5, -0.5]]
     P0: [1.0, 1.0]
     Q: [1.0e-4, 1.0e-4]

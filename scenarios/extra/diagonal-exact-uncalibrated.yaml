@@ -1,7 +1,9 @@
 # scenarios/extra/diagonal-exact.yaml without the calibration of I_0: the
 # observers compare the measured current with eq. (6)'s free current, which
 # is 0.25 % (8.3e-6 A) below the exact one, three times the 8e-4 detection
-# threshold. The wall is 'detected' at the first sample, 3 m away.
+# threshold. The wall is 'detected' at the earliest sample detection can
+# latch at, 3 m away: on purpose, so each observer says so
+# (expect_false_detection), and the run reports it as a note, not a warning.
 name: diagonal-exact-uncalibrated
 description: "Test 3: diagonal approach, alpha = 80 deg, psi_dot = 0 (paper Fig. 11) on exact physics, I_0 from eq. (6)"
 duration: 14.0       # s
@@ -27,12 +29,14 @@ observers:
   - name: Ofk1
     sensor: two-spheres
     free_value: model   # eq. (6)'s own I_0, 0.25 % below the exact one
+    expect_false_detection: true   # uncalibrated on purpose: detection at once is expected
     initial_estimates: [[2.5, 0.1], [2.5, -0.1]]
     P0: [1.0, 1.0]
     Q: [1.0e-4, 1.0e-4]
   - name: Ofk2
     sensor: four-hemispheres
     free_value: model   # eq. (6)'s own I_0, 0.25 % below the exact one
+    expect_false_detection: true   # uncalibrated on purpose: detection at once is expected
     initial_estimates: [[2.5, 0.1], [2.5, -0.1]]
     P0: [1.0, 1.0]
     Q: [1.0e-4, 1.0e-4]
