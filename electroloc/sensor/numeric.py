@@ -36,9 +36,12 @@ from __future__ import annotations
 import contextvars
 import hashlib
 import inspect
+import json
 import math
 import os
+import platform
 import time
+import warnings
 from abc import abstractmethod
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
@@ -48,16 +51,30 @@ import numpy as np
 
 from ..errors import ElectrolocError, ParameterError, PluginError
 from .base import BoundSensor, SensorModel
-from .cache import check_writable, load_table, store_table, table_path
+from .cache import CacheWarning, check_writable, load_table, store_table, table_path
 from .parameters import ParameterSpec
 from .spline import BicubicSpline, UniformGrid
 
 __all__ = [
     "TABLE_PARAMETERS", "DipoleTableGeometry", "NumericSensor", "Table", "TableBound", "TABULATION_PROGRESS",
+    "portable_key", "write_shipped_table",
 ]
 
 #: Bump when the table layout or the coordinates change: old cache files are then rebuilt.
 TABLE_FORMAT = 1
+
+#: A shipped table is checked against the forward model before use at SPOT_NODES of its nodes, SPOT_NODES of its
+#: check points, SPOT_POINTS states between nodes and one in the far field (33 solutions: seconds).
+SPOT_NODES = 8
+SPOT_POINTS = 16
+#: Round-off allowed between two solutions of one state, relative to the largest far-field value.
+ROUND_OFF = 1e-12
+#: Seed of those states: the same every time, so a check that passed once passes again.
+SPOT_SEED = 20261218
+#: The arrays of a table file (:meth:`NumericSensor._build`'s).
+SHIPPED_ARRAYS = ("values", "errors", "check_s", "check_alpha", "check_values", "check_errors")
+#: Parts of a table's cache key that a shipped table need not match: its check is the spot verification.
+PORTABLE_EXCLUDED = ("electroloc", "version", "fingerprint")
 
 #: The grid parameters every numeric model accepts (set per sensor under ``sensor_parameters``).
 TABLE_PARAMETERS: tuple[ParameterSpec, ...] = (
@@ -398,6 +415,10 @@ class NumericSensor(SensorModel):
         arrays = load_table(table_id, key)
         seconds = 0.0
         if arrays is None:
+            arrays = self._shipped(key, geometry, values)
+            if arrays is not None:
+                store_table(table_id, key, arrays)  # signed under this user's key: later runs load it at once
+        if arrays is None:
             check_writable(table_path(table_id, key).parent)  # before minutes of work, not after
             start = time.monotonic()
             arrays = self._build(geometry, values)
@@ -406,6 +427,102 @@ class NumericSensor(SensorModel):
         table = self._assemble(geometry, arrays, str(table_path(table_id, key)), seconds)
         self._check_tolerance(table, values)
         return table
+
+    def shipped_tables(self) -> Sequence[Any]:
+        """Table files the plugin ships (paths or ``importlib.resources`` files); default none.
+
+        A shipped file is what :func:`write_shipped_table` wrote from this
+        model's own :meth:`forward`. :meth:`table` uses one whose parameters
+        and grid are the ones asked for, when the cache has none, only
+        after :meth:`_verify_shipped` checks it against :meth:`forward` at
+        :data:`SPOT_POINTS` points; it then stores it in the cache, signed,
+        as if it had built it.
+        """
+        return ()
+
+    def _shipped(self, key: Mapping[str, Any], geometry: DipoleTableGeometry,
+                 values: Mapping[str, Any]) -> dict[str, np.ndarray] | None:
+        """The arrays of a shipped table for ``key``, verified against the forward model; else None."""
+        wanted = portable_key(key)
+        for source in self.shipped_tables():
+            try:
+                with source.open("rb") as fh, np.load(fh, allow_pickle=False) as data:
+                    meta = json.loads(str(data["__meta__"]))
+                    if portable_key(meta.get("key", {})) != wanted:
+                        continue
+                    arrays = {name: np.array(data[name]) for name in SHIPPED_ARRAYS}
+            except Exception as exc:  # noqa: BLE001 - an unreadable shipped file is not used, and said so
+                reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:120]
+                warnings.warn(f"the table shipped as {source} cannot be read ({reason}); building it instead",
+                              CacheWarning, stacklevel=3)
+                continue
+            failure = self._verify_shipped(geometry, arrays, values)
+            if failure is None:
+                return arrays
+            warnings.warn(f"the table shipped as {source} does not agree with the solver ({failure}); "
+                          "building it instead", CacheWarning, stacklevel=3)
+        return None
+
+    def _verify_shipped(self, geometry: DipoleTableGeometry, arrays: Mapping[str, np.ndarray],
+                        values: Mapping[str, Any]) -> str | None:
+        """Why a shipped table is not to be used, or None: its shape, then the solver at spot points.
+
+        At states drawn from a fixed seed, :meth:`forward` is solved again
+        and compared, per channel: at :data:`SPOT_NODES` nodes and as many
+        check points, the file's values must be the solver's to within the
+        two solutions' stated errors (the solver's own, at most
+        ``solver_tolerance`` of the free value) plus :data:`ROUND_OFF`: an
+        edited or stale value fails; at :data:`SPOT_POINTS`
+        states between nodes and one in the far field, the interpolant must
+        be within twice the table's stated interpolation error plus those
+        errors. A table built by another version of numpy or scipy passes
+        (their last bits differ, far below these bounds).
+        """
+        n_s, n_alpha, m = geometry.gap_points + 1, geometry.angle_points, len(self.tabulated_channels)
+        shapes = {"values": (n_s, n_alpha, m), "errors": (n_s, n_alpha, m)}
+        for name, shape in shapes.items():
+            if arrays[name].shape != shape or arrays[name].dtype != np.float64:
+                return f"'{name}' is {arrays[name].dtype} {arrays[name].shape}, not float64 {shape}"
+        n_check = len(arrays["check_s"])
+        for name, shape in (("check_alpha", (n_check,)), ("check_values", (n_check, m)),
+                            ("check_errors", (n_check, m))):
+            if arrays[name].shape != shape:
+                return f"'{name}' has shape {arrays[name].shape}, not {shape}"
+        if not all(np.isfinite(a).all() for a in arrays.values()):
+            return "it holds values that are not finite"
+        rng = np.random.default_rng(SPOT_SEED)
+        # 1. The solver's own values: at nodes and at check points the file must hold what the solver gives
+        #    here, to within the two solutions' stated errors (another numpy moves only the last bits).
+        s_nodes, a_nodes = geometry.s_grid.nodes, geometry.alpha_grid.nodes[:n_alpha]
+        i = rng.integers(0, n_s, SPOT_NODES)
+        k = rng.integers(0, n_alpha, SPOT_NODES)
+        c = rng.choice(n_check, SPOT_NODES, replace=False)
+        s = np.concatenate([s_nodes[i], arrays["check_s"][c]])
+        alpha = np.concatenate([a_nodes[k], arrays["check_alpha"][c]])
+        stored = np.concatenate([arrays["values"][i, k], arrays["check_values"][c]])
+        stored_err = np.concatenate([arrays["errors"][i, k], arrays["check_errors"][c]])
+        # 2. The interpolant between nodes, where the file says nothing: within twice its stated error.
+        s = np.concatenate([s, rng.uniform(0.02, 0.98, SPOT_POINTS), [0.0]])
+        alpha = np.concatenate([alpha, rng.uniform(-math.pi, math.pi, SPOT_POINTS), [0.0]])
+        d = geometry.distance(s, alpha)
+        label = f"checking the shipped {self.table_id or self.name} table against the solver"
+        ref, ref_err = self.evaluate(d, alpha, values, label)
+        table = self._assemble(geometry, arrays, "", 0.0)
+        got = table.spline(s, alpha, derivatives=False).T
+        solved = 2 * SPOT_NODES
+        got[:solved] = stored
+        bound = np.empty_like(ref)
+        # Plus round-off: another BLAS may move the last bits of a solution whose stated error is ~0.
+        bound[:solved] = stored_err + ref_err[:solved] + ROUND_OFF * float(np.max(np.abs(ref[-1])))
+        bound[solved:] = 2.0 * table.interpolation_error + table.solver_error + ref_err[solved:]
+        excess = np.abs(got - ref) - bound
+        if np.any(excess > 0):
+            worst, j = np.unravel_index(int(np.argmax(excess / np.maximum(bound, 1e-300))), excess.shape)
+            what = ("node" if worst < SPOT_NODES else "check point" if worst < solved else "state")
+            return (f"at the {what} d = {d[worst]:.6g} m, alpha = {alpha[worst]:.6g} rad its "
+                    f"{self.tabulated_channels[j]} is {got[worst, j]:.10g} A, the solver's {ref[worst, j]:.10g} A, "
+                    f"beyond the stated {bound[worst, j]:.3g} A")
+        return None
 
     def _build(self, geometry: DipoleTableGeometry, values: Mapping[str, Any]) -> dict[str, np.ndarray]:
         s_nodes = geometry.s_grid.nodes
@@ -470,6 +587,33 @@ class NumericSensor(SensorModel):
     def accuracy(self, params: Mapping[str, Any]) -> dict[str, Any]:
         """The table's stated errors for ``params`` (builds the table if needed)."""
         return self.bind(params).table.accuracy()  # type: ignore[attr-defined]  # a TableBound
+
+
+def portable_key(key: Mapping[str, Any]) -> dict[str, Any]:
+    """A table key without the versions and the source fingerprint (:data:`PORTABLE_EXCLUDED`), canonical."""
+    return json.loads(json.dumps({k: v for k, v in key.items() if k not in PORTABLE_EXCLUDED}, sort_keys=True))
+
+
+def write_shipped_table(model: NumericSensor, params: Mapping[str, Any], path: str | os.PathLike) -> dict[str, Any]:
+    """Build ``model``'s table for ``params`` with its forward model and write it as a file to ship.
+
+    The arrays are those :meth:`NumericSensor.table` builds and caches
+    (the same code), beside the table's key and the versions that built
+    it. Returns that metadata.
+    """
+    import numpy
+    import scipy
+
+    values = model.check_params(params)
+    geometry = model.table_geometry(values)
+    start = time.monotonic()
+    arrays = model._build(geometry, values)
+    meta = {"key": model.table_key(values), "seconds": round(time.monotonic() - start, 1),
+            "built_with": {"python": platform.python_version(), "numpy": numpy.__version__,
+                           "scipy": scipy.__version__}}
+    members: dict[str, Any] = {"__meta__": np.array(json.dumps(meta, sort_keys=True)), **arrays}
+    np.savez_compressed(path, **members)
+    return meta
 
 
 class TableBound(BoundSensor):

@@ -11,6 +11,14 @@ and ``max_degree`` set the resolution. Both models share one table (the same
 solution gives all three channels), which electroloc builds once per
 parameter set and caches (docs/plugins.md, "Numeric models").
 
+The table of the paper's parameter set (:data:`SHIPPED_PARAMETERS`, every
+other parameter at its default) ships with the plugin, as
+``tables/exact-spheres.npz``: ``build_shipped_table.py`` (beside this
+package) writes it from the solver, and electroloc checks it against the
+solver at a few dozen states before its first use (docs/solver.md,
+"The shipped table"), so the first exact-physics run needs no minutes of
+tabulation.
+
 Signs follow eq. (7): ``dI_front`` is the current entering the head through
 its right hemisphere minus its left one, ``dI_rear`` the current leaving
 the tail through its right hemisphere minus its left one; positive
@@ -29,7 +37,7 @@ from electroloc import NumericSensor, ParameterSpec
 if TYPE_CHECKING:
     from electroloc.physics import DipoleCurrents
 
-__all__ = ["FourHemispheresExact", "TwoSpheresExact"]
+__all__ = ["SHIPPED_PARAMETERS", "FourHemispheresExact", "TwoSpheresExact"]
 
 SOLVER_PARAMETERS = (
     ParameterSpec("solver_tolerance", "1", "target discretisation error of the multipole solver, relative to "
@@ -39,10 +47,23 @@ SOLVER_PARAMETERS = (
 )
 
 
+#: The physical parameters of the shipped table: the paper's sensor (R = 5 cm, L = 1 m, e = 1 V) in water of
+#: 0.01 S/m beside an insulating wall; the solver and table parameters at their defaults.
+SHIPPED_PARAMETERS = {"conductivity": 0.01, "tension": 1.0, "radius": 0.05, "spacing": 1.0, "wall_reflection": 1.0}
+#: The shipped table, in this package (written by build_shipped_table.py, never by hand).
+SHIPPED_TABLE = "tables/exact-spheres.npz"
+
+
 class _ExactSpheres(NumericSensor):
     table_id = "exact-spheres"
     table_channels = ("I", "dI_front", "dI_rear")
     parameters = SOLVER_PARAMETERS
+
+    def shipped_tables(self):
+        from importlib.resources import files
+
+        shipped = files(__name__.partition(".")[0]).joinpath(SHIPPED_TABLE)
+        return [shipped] if shipped.is_file() else []
 
     def fingerprint_sources(self):
         from electroloc.physics import spheres
