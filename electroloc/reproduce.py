@@ -16,6 +16,7 @@ any work.
 
 from __future__ import annotations
 
+import os
 import re
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -228,11 +229,13 @@ def _file(file: str, folder: Path, where: str, raw: Any) -> str:
     text = string(file, where, raw, Key("file", "file"))
     if not text:
         raise ScenarioError(file, where, "is empty; name a file")
-    joined = folder / text
-    if not joined.is_file():
+    # Lexically normalised, so that the command (and its run.json) names examples/x.csv, not
+    # scenarios/../examples/x.csv; the check below and the command read that same path.
+    joined = os.path.normpath(folder / text)
+    if not os.path.isfile(joined):
         raise ScenarioError(file, where, f"{shown(text)} is not a file (paths are relative to the study file's "
                                          f"folder, {folder})")
-    return str(joined)
+    return joined
 
 
 def _option(file: str, where: str, shape: OptionShape, value: Any) -> list[str]:

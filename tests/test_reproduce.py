@@ -172,3 +172,26 @@ def test_the_reproduction_study_lists_what_ci_checks():
     assert expected and expected <= outs
     assert {e.command for e in study.entries} == {"simulate", "observe", "observability", "validate", "calibrate",
                                                  "estimate"}
+
+
+def test_the_reproductions_deliberate_false_detections_are_notes_not_warnings(tmp_path):
+    """The entries of scenarios/reproduction.yaml that met an uncalibrated observer print no warning: line."""
+    study = yaml.safe_load((ROOT / "scenarios" / "reproduction.yaml").read_text())
+    chosen = [e for e in study["entries"] if e["command"] == "estimate"
+              or any("uncalibrated" in s for s in e.get("scenarios", []))]
+    assert [e["out"] for e in chosen] == ["exact/observe", "aquarium/estimate"]
+    for e in chosen:  # absolute paths into the repository: the same files, from a study elsewhere
+        for key in ("log", "config"):
+            if key in e:
+                e[key] = str((ROOT / "scenarios" / e[key]).resolve())
+        if "scenarios" in e:
+            e["scenarios"] = [str(ROOT / "scenarios" / s) for s in e["scenarios"] if "uncalibrated" in s]
+            e["options"] = {"no-figures": True}
+    path = tmp_path / "study.yaml"
+    path.write_text(yaml.safe_dump({"entries": chosen}))
+    result = CliRunner().invoke(main, ["reproduce", str(path), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 0, result.output
+    assert "warning:" not in result.output
+    notes = [line for line in result.output.splitlines() if "uncalibrated on purpose" in line]
+    assert [n.split()[2] for n in notes] == ["Ofk1", "Ofk2", "Ofk1-raw"]
+    assert all(n.startswith("note: ") for n in notes)
