@@ -695,6 +695,8 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
               help='Run the tasks on an existing Dask cluster, e.g. tcp://host:8786 (pip install "electroloc[dask]").')
 @click.option("--force", is_flag=True, help="Start afresh: discard the stored cells of OUT, or replace another "
                                             "electroloc output folder.")
+@click.option("--runs", type=click.IntRange(min=1, max=10_000_000), default=None, metavar="N",
+              help="Replace the sweep file's runs with N, for a quick look (recorded in run.json and sweep.nc).")
 @click.option("--allow-scenarios", "allow_scenarios", multiple=True, metavar="DIR",
               type=click.Path(file_okay=False, path_type=Path),
               help="A folder the sweep file's base scenario may be in, besides the sweep file's own folder "
@@ -702,7 +704,7 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
 @figure_format_option
 @_with_table_progress
 def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | None, force: bool,
-          allow_scenarios: tuple[Path, ...] = (), figure_format: str = "png") -> None:
+          runs: int | None = None, allow_scenarios: tuple[Path, ...] = (), figure_format: str = "png") -> None:
     """Run a design study: Monte Carlo statistics over a grid of scenario parameters.
 
     SWEEP_FILE names a base scenario and axes over its keys (docs/sweeps.md).
@@ -730,7 +732,10 @@ def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | Non
                           "--out, or pass --force to replace it")
     # Our own check is done: the claim may replace OUT (a sweep folder, or --force), and locks it.
     _claim_out(out, True, (), [InputFile(sweep_file, "sweep", "sweep_file")])
-    spec = load_sweep(sweep_file, allow_scenarios)
+    spec = load_sweep(sweep_file, allow_scenarios, runs)
+    if spec.runs_in_file is not None:
+        _progress(f"note: --runs {spec.runs} replaces the sweep file's runs: {spec.runs_in_file} (a quick look: "
+                  f"every statistic is over {spec.runs} runs; run.json and sweep.nc record both)")
     plan = plan_sweep(spec)
     inputs = [InputFile(sweep_file, "sweep", "sweep_file"), InputFile(plan.base.path, "scenario")]
     inputs += [InputFile(f, "inputs") for f in plan.base.input_files]
@@ -760,7 +765,8 @@ def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | Non
     result = done.result
     with _stage(out, True, [plan.base], inputs,
                 sweep={"name": spec.name, "cells": spec.n_cells, "observers": list(plan.observers),
-                       "computed": done.computed, "reused": done.reused}) as stage:
+                       "computed": done.computed, "reused": done.reused, "runs": spec.runs,
+                       "runs_in_file": spec.runs_in_file}) as stage:
         store.write_into(stage, published_cells(plan, result))
         write_outputs(result, stage, figure_format, report=lambda line: _progress(f"note: {line}"))
     _progress(f"wrote {out}")

@@ -383,14 +383,19 @@ def test_outputs_tidy_netcdf_and_maps(tmp_path, base):
                                        "init_d", "init_alpha"]
     assert len(frame) == 4 * 2 * 2 and set(frame.observer) == {"Ofk1", "Ofk2"}
     ds = xr.open_dataset(out / "sweep.nc", engine="scipy")
-    assert dict(ds.sizes) == {"noise": 2, "detection.threshold": 2, "observer": 2, "start": 2}
+    # netCDF dimensions are identifiers (ds.detection_threshold works); the axis and its key paths are attributes.
+    assert dict(ds.sizes) == {"noise": 2, "detection_threshold": 2, "observer": 2, "start": 2}
+    assert all(name.isidentifier() for name in ds.dims)
     assert list(ds["noise"].values) == [1e-8, 1e-6] and ds["noise"].attrs["keys"] == \
         "noise.I noise.dI_front noise.dI_rear"
     assert ds["share_true"].attrs["units"] == "1" and ds["noise"].attrs["units"] == "A"
-    assert ds["detection.threshold"].attrs["units"] == "1"
+    assert ds.detection_threshold.attrs["units"] == "1"
+    assert ds.detection_threshold.attrs["keys"] == "detection.threshold"
+    assert ds.detection_threshold.attrs["axis"] == "detection.threshold"  # the column of sweep.csv
+    assert "runs_in_file" not in ds.attrs and ds.attrs["runs"] == 4
     for row in frame.itertuples():
-        got = ds["share_true"].sel({"noise": row.noise, "detection.threshold": row._3,
-                                    "observer": row.observer, "start": row.start}).item()
+        got = ds["share_true"].sel(noise=row.noise, detection_threshold=row._3, observer=row.observer,
+                                   start=row.start).item()
         assert got == row.share_true
     maps = sorted(p.name for p in (out / "maps").iterdir())
     assert maps == ["efficiency_d-noise-detection.threshold.png", "share_true-noise-detection.threshold.png"]
@@ -547,3 +552,63 @@ def test_a_chunk_too_large_for_memory_is_refused_with_one_that_fits(tmp_path, mo
     monkeypatch.setattr(resources, "available_memory", lambda: resources.Memory(fixed // 4, "test"))
     with pytest.raises(ResourceError, match="even 2 task.s. of 2 runs do not fit: cell [01]'s scenario is too long"):
         check_resources(plan, workers=2)
+
+
+# ------------------------------------------------------------ everyday use
+def test_runs_overrides_the_files_runs_for_a_quick_look_and_says_so(tmp_path, base):
+    xr = pytest.importorskip("xarray")
+    sweep_file = _sweep(tmp_path, axes=ONE_AXIS)  # runs: 8 in the file
+    out = tmp_path / "quick"
+    res = _cli(["sweep", sweep_file, "--out", out, "--runs", 3])
+    assert res.exit_code == 0, res.output
+    assert "note: --runs 3 replaces the sweep file's runs: 8" in res.output
+    frame = pd.read_csv(out / "sweep.csv")
+    assert set(frame["runs"]) == {3}
+    ds = xr.open_dataset(out / "sweep.nc", engine="scipy")
+    assert (ds.attrs["runs"], ds.attrs["runs_in_file"]) == (3, 8)
+    run = json.loads((out / "run.json").read_text())
+    assert run["params"]["runs"] == 3 and (run["sweep"]["runs"], run["sweep"]["runs_in_file"]) == (3, 8)
+    # The same numbers as a file that says runs: 3 (the override is the file's runs, nothing else).
+    (tmp_path / "three").mkdir()
+    (tmp_path / "three" / "base.yaml").write_text(base.read_text())
+    three = _sweep(tmp_path / "three", axes=ONE_AXIS, runs=3)
+    assert _cli(["sweep", three, "--out", tmp_path / "three-out"]).exit_code == 0
+    theirs = pd.read_csv(tmp_path / "three-out" / "sweep.csv")
+    pd.testing.assert_frame_equal(frame, theirs)
+    # electroloc rerun replays the override.
+    again = _cli(["rerun", out, "--out", tmp_path / "again"])
+    assert again.exit_code == 0, again.output
+    assert (tmp_path / "again" / "sweep.csv").read_bytes() == (out / "sweep.csv").read_bytes()
+    # The file's own runs: the record says so.
+    full = _cli(["sweep", sweep_file, "--out", tmp_path / "full"])
+    assert full.exit_code == 0 and "replaces the sweep file's runs" not in full.output
+    assert json.loads((tmp_path / "full" / "run.json").read_text())["sweep"]["runs_in_file"] is None
+    assert _cli(["sweep", sweep_file, "--out", tmp_path / "x", "--runs", 0]).exit_code == 2
+
+
+def test_a_copied_sweep_file_reads_its_scenario_relative_to_itself(tmp_path, base, monkeypatch):
+    """A copy beside a copy of its scenario works from any working folder; a copy elsewhere is refused."""
+    copy = tmp_path / "mine"
+    copy.mkdir()
+    (copy / "base.yaml").write_text(base.read_text())
+    sweep_file = _sweep(copy, axes=ONE_AXIS, runs=2)
+    monkeypatch.chdir(tmp_path.parent)
+    spec = load_sweep(sweep_file)
+    assert spec.scenario == str(copy / "base.yaml")
+    assert _cli(["sweep", sweep_file, "--out", tmp_path / "o"]).exit_code == 0
+    # Moved away from its scenario, the relative name no longer resolves there: refused, or allowed explicitly.
+    away = tmp_path / "away"
+    away.mkdir()
+    moved = away / "sweep.yaml"
+    moved.write_text(sweep_file.read_text().replace("scenario: base.yaml", "scenario: ../mine/base.yaml"))
+    res = _cli(["sweep", moved, "--out", tmp_path / "o2"])
+    assert res.exit_code == 2 and "outside the sweep file's folder" in res.output
+    ok = _cli(["sweep", moved, "--out", tmp_path / "o2", "--allow-scenarios", copy, "--runs", 2])
+    assert ok.exit_code == 0, ok.output
+
+
+def test_axis_names_that_make_one_netcdf_dimension_are_refused(tmp_path):
+    axes = [{"key": "noise.I", "values": [1e-8]}, {"name": "noise_I", "key": "spacing", "values": [1.0]}]
+    with pytest.raises(ScenarioError, match=r"axes\[1\]\.name: 'noise_I' is the netCDF dimension 'noise_I', as is "
+                                            r"axes\[0\] \('noise.I'\)"):
+        parse_sweep({"scenario": "base.yaml", "runs": 2, "axes": axes}, str(tmp_path / "s.yaml"))

@@ -129,27 +129,31 @@ class SweepResult:
         xr = _xarray()
         from .. import __version__
 
-        dims = self.dims
+        # Dimensions are identifiers (detection_threshold, not detection.threshold): ds.<name> works.
+        dims = tuple(a.dimension for a in self.spec.axes) + ("observer", "start") if self.spec.combine != "zip" \
+            else self.dims
         coords: dict[str, Any] = {"observer": list(self.observers), "start": np.arange(self.n_starts, dtype=np.int32)}
         if self.spec.combine == "zip":
             coords["cell"] = np.arange(len(self.positions), dtype=np.int32)
             for a in self.spec.axes:
-                coords[a.name] = ("cell", self.coordinate(a))
+                coords[a.dimension] = ("cell", self.coordinate(a))
         else:
             for a in self.spec.axes:
-                coords[a.name] = self.coordinate(a)
+                coords[a.dimension] = self.coordinate(a)
         data = {}
         for name, (unit, meaning) in (("init_d", ("m", "initial estimate of d")),
                                       ("init_alpha", ("rad", "initial estimate of alpha")), *METRICS.items()):
             data[name] = (dims, self.array(name), {"units": unit, "long_name": meaning})
         ds = xr.Dataset(data, coords=coords)
         for a in self.spec.axes:
-            ds[a.name].attrs.update(keys=" ".join(a.keys), spacing=a.spacing, units=a.unit,
-                                    values=", ".join(a.labels()) if not a.numeric else "")
+            ds[a.dimension].attrs.update(axis=a.name, keys=" ".join(a.keys), spacing=a.spacing, units=a.unit,
+                                         values=", ".join(a.labels()) if not a.numeric else "")
         ds["observer"].attrs["filters"] = " ".join(f"{o}={self.filters[o]}" for o in self.observers)
         ds.attrs.update(sweep=self.spec.name, description=self.spec.description, scenario=str(self.spec.scenario),
                         runs=int(self.spec.runs), combine=self.spec.combine, electroloc=__version__,
                         conventions="one variable per statistic; see docs/sweeps.md")
+        if self.spec.runs_in_file is not None:  # electroloc sweep --runs: a quick look, not the file's study
+            ds.attrs["runs_in_file"] = int(self.spec.runs_in_file)
         return ds
 
 

@@ -14,6 +14,7 @@ cell's scenario before any work starts.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import re
@@ -30,10 +31,12 @@ from ..scenario import load_yaml, split_path
 from ..scenario.schema import Key, Reader, integer, number, string, unit_of
 
 __all__ = ["Axis", "FigureSpec", "MAX_CELLS", "MAX_VALUES", "SweepSpec", "check_base_file", "confine_scenario",
-           "load_sweep", "parse_sweep"]
+           "dimension_name", "load_sweep", "parse_sweep"]
 
 #: The most values one axis may list or generate.
 MAX_VALUES = 10_000
+#: The most runs per cell, observer and initial estimate.
+MAX_RUNS = 10_000_000
 #: The most cells one sweep may have (a 300 x 300 grid is 90,000).
 MAX_CELLS = 100_000
 #: Default runs per task: large enough that the batch vectorisation, not the
@@ -57,8 +60,9 @@ class Axis:
     Attributes
     ----------
     name : str
-        Its dimension's name in the results (default: the key path, with
-        ``[`` ``]`` turned into dots so that netCDF accepts it).
+        Its name in the results (sweep.csv's column, the figures; default:
+        the key path, with ``[`` ``]`` turned into dots); its netCDF
+        dimension is :attr:`dimension`.
     keys : tuple of str
         The scenario key paths that take each value (one, or several tied).
     values : tuple
@@ -89,6 +93,16 @@ class Axis:
     def labels(self) -> list[str]:
         """The values as short text, for tables of non-numeric axes and figure ticks."""
         return [value_label(v) for v in self.values]
+
+    @property
+    def dimension(self) -> str:
+        """The axis's name as an identifier, its dimension in the netCDF dataset: ``detection_threshold``.
+
+        Every character but letters, digits and ``_`` becomes ``_``, so that
+        ``ds.detection_threshold`` works in xarray; the axis's name and key
+        paths are the dimension's attributes ``axis`` and ``keys``.
+        """
+        return dimension_name(self.name)
 
     @property
     def label(self) -> str:
@@ -143,6 +157,9 @@ class SweepSpec:
         None: the default figures (see :func:`electroloc.sweep.figures.default_figures`).
     raw : mapping
         The file's content, for provenance.
+    runs_in_file : int or None
+        The file's ``runs`` when ``electroloc sweep --runs`` replaced it (a
+        quick look); None when ``runs`` is the file's.
     """
 
     path: str
@@ -156,6 +173,7 @@ class SweepSpec:
     axes: tuple[Axis, ...]
     figures: tuple[FigureSpec, ...] | None = None
     raw: Any = field(default=None, repr=False, compare=False)
+    runs_in_file: int | None = None
 
     @property
     def shape(self) -> tuple[int, ...]:
@@ -175,6 +193,11 @@ class SweepSpec:
         raise KeyError(name)
 
 
+def dimension_name(name: str) -> str:
+    """``name`` as an identifier (letters, digits, ``_``): ``detection.threshold`` -> ``detection_threshold``."""
+    return re.sub(r"[^A-Za-z0-9_]", "_", name)
+
+
 def value_label(value: Any) -> str:
     """A value as short, exact-enough text: numbers with 6 significant digits, lists in brackets."""
     if isinstance(value, bool):
@@ -188,7 +211,7 @@ def value_label(value: Any) -> str:
     return str(value)
 
 
-def load_sweep(path: str | Path, allow: Iterable[str | Path] = ()) -> SweepSpec:
+def load_sweep(path: str | Path, allow: Iterable[str | Path] = (), runs: int | None = None) -> SweepSpec:
     """Read and validate a sweep file (docs/sweeps.md); the cells are built by :func:`plan_sweep`.
 
     Parameters
@@ -196,6 +219,9 @@ def load_sweep(path: str | Path, allow: Iterable[str | Path] = ()) -> SweepSpec:
     path : path
     allow : paths, optional
         Folders the base scenario may also be in (see :func:`confine_scenario`).
+    runs : int, optional
+        Replaces the file's ``runs`` (``electroloc sweep --runs``, a quick
+        look); the file's own is kept as ``runs_in_file``.
 
     Raises
     ------
@@ -204,7 +230,12 @@ def load_sweep(path: str | Path, allow: Iterable[str | Path] = ()) -> SweepSpec:
     """
     _check_regular(str(path), "sweep file", "")
     data = load_yaml(path, "sweep file")
-    return parse_sweep(data, str(path), allow)
+    spec = parse_sweep(data, str(path), allow)
+    if runs is None or runs == spec.runs:
+        return spec
+    if not 1 <= runs <= MAX_RUNS:
+        raise ScenarioError(str(path), "runs", f"--runs {runs}: must be between 1 and {MAX_RUNS:,}")
+    return dataclasses.replace(spec, runs=int(runs), runs_in_file=spec.runs)
 
 
 def parse_sweep(data: Any, file: str, allow: Iterable[str | Path] = ()) -> SweepSpec:
@@ -221,7 +252,7 @@ def parse_sweep(data: Any, file: str, allow: Iterable[str | Path] = ()) -> Sweep
     description = string(file, "description", top.raw("description", ""), Key("description", "string"))
     scenario_name = string(file, "scenario", top.raw("scenario"), Key("scenario", "file"))
     scenario = confine_scenario(file, scenario_name, allow)
-    runs = integer(file, "runs", top.raw("runs"), Key("runs", "integer", minimum=1, maximum=10_000_000))
+    runs = integer(file, "runs", top.raw("runs"), Key("runs", "integer", minimum=1, maximum=MAX_RUNS))
     chunk = integer(file, "chunk", top.raw("chunk", DEFAULT_CHUNK), Key("chunk", "integer", minimum=2,
                                                                         maximum=10_000_000))
     observers = None
@@ -241,6 +272,11 @@ def parse_sweep(data: Any, file: str, allow: Iterable[str | Path] = ()) -> Sweep
     for i, n in enumerate(names):
         if n in names[:i]:
             raise ScenarioError(file, f"axes[{i}].name", f"'{n}' names two axes; give each a distinct 'name'")
+        same = [j for j, a in enumerate(axes[:i]) if a.dimension == axes[i].dimension]
+        if same or axes[i].dimension in RESERVED_NAMES:
+            why = (f"axes[{same[0]}] ('{axes[same[0]].name}')" if same else "a dimension the results use already")
+            raise ScenarioError(file, f"axes[{i}].name", f"'{n}' is the netCDF dimension '{axes[i].dimension}', as "
+                                                         f"is {why}; give the axis another 'name'")
     keys = [(i, k) for i, a in enumerate(axes) for k in a.keys]
     for j, (i, k) in enumerate(keys):
         earlier = [i2 for i2, k2 in keys[:j] if k2 == k]
