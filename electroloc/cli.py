@@ -793,6 +793,22 @@ def _study_options(ctx: click.Context) -> dict:
     return shapes
 
 
+def _entry_plans(command: str, params: dict, loaded, log: str | None) -> list:
+    """The sizing (electroloc.resources) of one study entry, from its validated inputs, as the command sizes it."""
+    from . import resources
+
+    names = params.get("observers") or None
+    if command == "simulate" or command == "validate":
+        return [resources.estimate_simulate(loaded)]
+    if command == "observe":
+        if params.get("runs") is not None:
+            return [resources.estimate_montecarlo(loaded, params["runs"], names, bool(params.get("keep_runs")))]
+        return [resources.estimate_observe(loaded, names)]
+    if command == "observability":
+        return [resources.estimate_observability(loaded, params.get("order"))]
+    return [resources.estimate_log(log)] if log is not None else []
+
+
 @main.command()
 @click.argument("study", required=False, type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
@@ -807,7 +823,9 @@ def reproduce(ctx: click.Context, study: Path | None, out: Path, force: bool) ->
     observe, observability, validate, calibrate, estimate), its inputs and
     options, and its subfolder of OUT. The whole study is checked first
     (its keys, every input file, every option, every scenario and
-    configuration, every output folder): bad input writes nothing. Then
+    configuration, every output folder, the memory each command needs):
+    bad input writes nothing, and a line says how long the work should
+    take. Then
     each entry runs as the command typed by hand would, with its own
     run.json (`electroloc rerun OUT/<subfolder>` replays it), and a line
     says which entry is running.
@@ -821,8 +839,11 @@ def reproduce(ctx: click.Context, study: Path | None, out: Path, force: bool) ->
         if not study.is_file():
             raise ElectrolocError(f"no STUDY given, and {DEFAULT_STUDY} (the paper's reproduction) is not in this "
                                   "folder; run from a clone of the repository, or name a study file")
+    from .resources import check, format_seconds
+
     spec = load_study(study, _study_options(ctx))
     prepared = []
+    seconds = 0.0
     for entry in spec.entries:
         command = main.get_command(ctx, entry.command)
         assert command is not None
@@ -832,13 +853,16 @@ def reproduce(ctx: click.Context, study: Path | None, out: Path, force: bool) ->
                 params = dict(checked.params)
         except click.ClickException as exc:
             raise ElectrolocError(f"{study}: {entry.where}: {exc.format_message()}") from None
-        for path in entry.scenarios:
-            load_scenario(path)
+        loaded = [load_scenario(path) for path in entry.scenarios]
         if entry.config is not None:
             load_config(entry.config, sensor=params.get("sensor") if entry.command == "calibrate" else None)
         check_out_dir(out / entry.out, force)
+        for plan in _entry_plans(entry.command, params, loaded, entry.log):
+            check(plan)  # the command checks again, with the memory free then; this refuses before any entry runs
+            seconds += plan.seconds
         prepared.append((entry, command, args))
-    _progress(f"reproduce {spec.name}: {len(prepared)} commands into {out}")
+    _progress(f"reproduce {spec.name}: {len(prepared)} commands into {out}, about {format_seconds(seconds)} of work "
+              "expected besides tabulating numeric models")
     for number, (entry, command, args) in enumerate(prepared, 1):
         _progress(f"[{number}/{len(prepared)}] electroloc {entry.command} -> {out / entry.out}")
         with command.make_context(entry.command, list(args), parent=ctx) as sub:

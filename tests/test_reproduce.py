@@ -195,3 +195,17 @@ def test_the_reproductions_deliberate_false_detections_are_notes_not_warnings(tm
     notes = [line for line in result.output.splitlines() if "uncalibrated on purpose" in line]
     assert [n.split()[2] for n in notes] == ["Ofk1", "Ofk2", "Ofk1-raw"]
     assert all(n.startswith("note: ") for n in notes)
+
+
+def test_a_study_whose_work_cannot_fit_is_refused_before_any_entry_runs(tmp_path, monkeypatch):
+    from electroloc import resources
+
+    inputs = _inputs(tmp_path)
+    path = inputs / "study.yaml"
+    path.write_text(yaml.safe_dump(STUDY))
+    ok = CliRunner().invoke(main, ["reproduce", str(path), "--out", str(tmp_path / "ok")])
+    assert re.search(r"reproduce tiny: 4 commands into .*ok, about .* of work expected", ok.output)
+    monkeypatch.setattr(resources, "available_memory", lambda: resources.Memory(10_000_000, "test"))
+    result = CliRunner().invoke(main, ["reproduce", str(path), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2 and "memory" in result.output, result.output
+    assert not (tmp_path / "out").exists()
