@@ -484,10 +484,11 @@ class NumericSensor(SensorModel):
             if arrays[name].shape != shape or arrays[name].dtype != np.float64:
                 return f"'{name}' is {arrays[name].dtype} {arrays[name].shape}, not float64 {shape}"
         n_check = len(arrays["check_s"])
-        for name, shape in (("check_alpha", (n_check,)), ("check_values", (n_check, m)),
-                            ("check_errors", (n_check, m))):
-            if arrays[name].shape != shape:
-                return f"'{name}' has shape {arrays[name].shape}, not {shape}"
+        checks: dict[str, tuple[int, ...]] = {"check_alpha": (n_check,), "check_values": (n_check, m),
+                                              "check_errors": (n_check, m)}
+        for name, wanted in checks.items():
+            if arrays[name].shape != wanted:
+                return f"'{name}' has shape {arrays[name].shape}, not {wanted}"
         if not all(np.isfinite(a).all() for a in arrays.values()):
             return "it holds values that are not finite"
         rng = np.random.default_rng(SPOT_SEED)
