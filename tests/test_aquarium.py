@@ -5,8 +5,8 @@ calibration made from one of them; the README and examples/aquarium/README.md
 quote numbers from them. These tests remake the files with the commands the
 example's README gives and compare them (to the precision the files carry,
 and the fit to a thousandth of its standard errors), so the example can
-never drift from the code. They need the exact model's default table (built
-once, about three minutes on 2 cores, then cached; the Quick start builds it).
+never drift from the code. They need the exact model's default table (shipped
+with the plugin and checked against the solver in seconds, then cached).
 """
 
 from __future__ import annotations

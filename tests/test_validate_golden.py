@@ -1,7 +1,7 @@
 """Golden files of ``electroloc validate`` at the paper's geometry, on the default exact table.
 
 The reference is four-hemispheres-exact with its default table (96 x 192
-cells, built once and cached; the Quick start builds it). The goldens hold
+cells, shipped with the plugin, checked and cached). The goldens hold
 the summary (free values, the wall part's relative error by band of gaps)
 and the error map of every channel; along the diagonal test's trajectory,
 the error in noise standard deviations every 0.5 s. Checked against the
