@@ -354,7 +354,7 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
     wall_model = np.asarray(bound_fit.measure(d, alpha), dtype=np.float64) - free_model
     j = channels.index(model.detection)
     far = np.abs(wall_model[:, j]) < 0.1 * sigma[j]
-    far_field = None
+    far_field: dict[str, Any] | None = None
     if far.sum() >= 10:
         correction = (gain * wall_model[far]).mean(axis=0)
         mean = y[far].mean(axis=0) - correction
@@ -380,7 +380,7 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
     )
     if "offset" not in fit and far_field:
         # The offset was set so that the calibrated free value is the far-field mean: its error is the mean's.
-        free_se = tuple(far_field["free_se"])
+        free_se: tuple[float, ...] = tuple(far_field["free_se"])
     else:
         free_se = tuple(math.sqrt(v) for v in result.free_value_variance(model))
     return dataclasses.replace(result, free_value_se=free_se)
