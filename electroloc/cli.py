@@ -883,6 +883,8 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
               help='Run the tasks on an existing Dask cluster, e.g. tcp://host:8786 (pip install "electroloc[dask]").')
 @click.option("--force", is_flag=True, help="Start afresh: discard the stored cells of OUT, or replace another "
                                             "electroloc output folder.")
+@click.option("--runs", type=click.IntRange(min=1, max=10_000_000), default=None, metavar="N",
+              help="Replace the sweep file's runs with N, for a quick look (recorded in run.json and sweep.nc).")
 @click.option("--allow-scenarios", "allow_scenarios", multiple=True, metavar="DIR",
               type=click.Path(file_okay=False, path_type=Path),
               help="A folder the sweep file's base scenario may be in, besides the sweep file's own folder "
@@ -890,7 +892,7 @@ def validate(scenarios, model: str | None, reference: str | None, params, noise:
 @figure_format_option
 @_with_table_progress
 def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | None, force: bool,
-          allow_scenarios: tuple[Path, ...] = (), figure_format: str = "png") -> None:
+          runs: int | None = None, allow_scenarios: tuple[Path, ...] = (), figure_format: str = "png") -> None:
     """Run a design study: Monte Carlo statistics over a grid of scenario parameters.
 
     SWEEP_FILE names a base scenario and axes over its keys (docs/sweeps.md).
@@ -918,7 +920,10 @@ def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | Non
                           "--out, or pass --force to replace it")
     # Our own check is done: the claim may replace OUT (a sweep folder, or --force), and locks it.
     _claim_out(out, True, (), [InputFile(sweep_file, "sweep", "sweep_file")])
-    spec = load_sweep(sweep_file, allow_scenarios)
+    spec = load_sweep(sweep_file, allow_scenarios, runs)
+    if spec.runs_in_file is not None:
+        _progress(f"note: --runs {spec.runs} replaces the sweep file's runs: {spec.runs_in_file} (a quick look: "
+                  f"every statistic is over {spec.runs} runs; run.json and sweep.nc record both)")
     plan = plan_sweep(spec)
     inputs = [InputFile(sweep_file, "sweep", "sweep_file"), InputFile(plan.base.path, "scenario")]
     inputs += [InputFile(f, "inputs") for f in plan.base.input_files]
@@ -948,10 +953,110 @@ def sweep(sweep_file: Path, out: Path, workers: int | None, scheduler: str | Non
     result = done.result
     with _stage(out, True, [plan.base], inputs,
                 sweep={"name": spec.name, "cells": spec.n_cells, "observers": list(plan.observers),
-                       "computed": done.computed, "reused": done.reused}) as stage:
+                       "computed": done.computed, "reused": done.reused, "runs": spec.runs,
+                       "runs_in_file": spec.runs_in_file}) as stage:
         store.write_into(stage, published_cells(plan, result))
         write_outputs(result, stage, figure_format, report=lambda line: _progress(f"note: {line}"))
     _progress(f"wrote {out}")
+
+
+#: The commands a study file may run (electroloc.reproduce.COMMANDS), by their command-line names.
+_STUDY_RESERVED = ("out", "force", "config", "scenarios", "log", "sweep_file", "folder")
+
+
+def _study_options(ctx: click.Context) -> dict:
+    """Per command a study may run, its options as a study names them (``runs``, ``figure-format``)."""
+    from .reproduce import COMMANDS, OptionShape
+
+    shapes: dict[str, dict[str, OptionShape]] = {}
+    for name in COMMANDS:
+        command = main.get_command(ctx, name)
+        assert command is not None  # the study's commands are this group's
+        own = shapes[name] = {}
+        for param in command.params:
+            if not isinstance(param, click.Option) or param.name in _STUDY_RESERVED:
+                continue
+            flag = max((o for o in param.opts if o.startswith("--")), key=len)
+            own[flag[2:]] = OptionShape(flag, bool(param.is_flag), bool(param.multiple))
+    return shapes
+
+
+def _entry_plans(command: str, params: dict, loaded, log: str | None) -> list:
+    """The sizing (electroloc.resources) of one study entry, from its validated inputs, as the command sizes it."""
+    from . import resources
+
+    names = params.get("observers") or None
+    if command == "simulate" or command == "validate":
+        return [resources.estimate_simulate(loaded)]
+    if command == "observe":
+        if params.get("runs") is not None:
+            return [resources.estimate_montecarlo(loaded, params["runs"], names, bool(params.get("keep_runs")))]
+        return [resources.estimate_observe(loaded, names)]
+    if command == "observability":
+        return [resources.estimate_observability(loaded, params.get("order"))]
+    return [resources.estimate_log(log)] if log is not None else []
+
+
+@main.command()
+@click.argument("study", required=False, type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", "out", required=True, type=click.Path(file_okay=False, path_type=Path),
+              help="The study's folder: every entry writes its own subfolder of it.")
+@click.option("--force", is_flag=True, help="Replace the entries' subfolders of OUT that exist and are not empty.")
+@click.pass_context
+def reproduce(ctx: click.Context, study: Path | None, out: Path, force: bool) -> None:
+    """Run a study: a list of electroloc commands, each into its own subfolder of OUT (docs/reproduce.md).
+
+    STUDY (default scenarios/reproduction.yaml, the paper's reproduction,
+    from a clone of the repository) lists entries: a command (simulate,
+    observe, observability, validate, calibrate, estimate), its inputs and
+    options, and its subfolder of OUT. The whole study is checked first
+    (its keys, every input file, every option, every scenario and
+    configuration, every output folder, the memory each command needs):
+    bad input writes nothing, and a line says how long the work should
+    take. Then
+    each entry runs as the command typed by hand would, with its own
+    run.json (`electroloc rerun OUT/<subfolder>` replays it), and a line
+    says which entry is running.
+    """
+    from .publish import check_out_dir
+    from .reproduce import DEFAULT_STUDY, load_study
+    from .scenario import load_config, load_scenario
+
+    if study is None:
+        study = Path(DEFAULT_STUDY)
+        if not study.is_file():
+            raise ElectrolocError(f"no STUDY given, and {DEFAULT_STUDY} (the paper's reproduction) is not in this "
+                                  "folder; run from a clone of the repository, or name a study file")
+    from .resources import check, format_seconds
+
+    spec = load_study(study, _study_options(ctx))
+    prepared = []
+    seconds = 0.0
+    for entry in spec.entries:
+        command = main.get_command(ctx, entry.command)
+        assert command is not None
+        args = entry.arguments(out, force)
+        try:
+            with command.make_context(entry.command, list(args), parent=ctx) as checked:
+                params = dict(checked.params)
+        except click.ClickException as exc:
+            raise ElectrolocError(f"{study}: {entry.where}: {exc.format_message()}") from None
+        loaded = [load_scenario(path) for path in entry.scenarios]
+        if entry.config is not None:
+            load_config(entry.config, sensor=params.get("sensor") if entry.command == "calibrate" else None)
+        check_out_dir(out / entry.out, force)
+        for plan in _entry_plans(entry.command, params, loaded, entry.log):
+            check(plan)  # the command checks again, with the memory free then; this refuses before any entry runs
+            seconds += plan.seconds
+        prepared.append((entry, command, args))
+    _progress(f"reproduce {spec.name}: {len(prepared)} commands into {out}, about {format_seconds(seconds)} of work "
+              "expected besides tabulating numeric models")
+    for number, (entry, command, args) in enumerate(prepared, 1):
+        _progress(f"[{number}/{len(prepared)}] electroloc {entry.command} -> {out / entry.out}")
+        with command.make_context(entry.command, list(args), parent=ctx) as sub:
+            command.invoke(sub)
+        ctx.meta.pop(_CLAIM, None)  # the entry's claim ended with it
+    _progress(f"reproduced {spec.name} into {out}")
 
 
 @main.command()

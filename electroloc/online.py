@@ -40,7 +40,7 @@ from typing import Any
 import numpy as np
 
 from .errors import SampleError, ScenarioError, shown
-from .estimate import detection_rule, early_detection_warning, observer_filter, step_length
+from .estimate import detection_rule, early_detection_line, observer_filter, step_length
 from .logs import GAP_FACTOR
 from .motion import StepInputs, wrap_angle
 from .observers.base import NEVER, FilterLoop
@@ -261,8 +261,10 @@ class OnlineEstimator:
         if latch.push(value) and not was:
             loop.detect(k)
             if k == self.rule.persistence - 1:
-                warnings.append(early_detection_warning(self.spec, self.sensor, float(np.nanmedian(
-                    self._early + [value]))))
+                line, expected = early_detection_line(self.spec, self.sensor, float(np.nanmedian(
+                    self._early + [value])), k, float(t), self.rule.persistence)
+                if not expected:  # an observer uncalibrated on purpose: expected, nothing to warn about
+                    warnings.append(line)
         if len(self._early) < EARLY_SAMPLES:
             self._early.append(value)
         filt = self._filter

@@ -199,6 +199,10 @@ BLOCKS: dict[str, tuple[Key, ...]] = {
         Key("input_noise", "mapping", default=None,
             doc="`{V, psi_dot}` standard deviations (m/s, rad/s) the filter assumes on the measured inputs; "
                 "default the `odometry` sigmas"),
+        Key("expect_false_detection", "boolean", default=False,
+            doc="`true` for an observer uncalibrated on purpose: its detection at the earliest sample (the free "
+                "value is off by more than the threshold) is expected, and reported as a `note:`, not a "
+                "`warning:`; a later detection is then a warning"),
     ),
     "observability": (
         Key("order", "integer", default=1, doc="highest Lie-derivative order", minimum=1, maximum=4),
