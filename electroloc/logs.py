@@ -383,58 +383,19 @@ def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str
         raise ScenarioError(file, None, "needs at least two rows of samples")
     if units_cells is not None:
         _check_units_row(file, f"line {skip + 2}", units_cells, index, fmt, where)
-    missing_texts = {m.lower() for m in fmt.missing}
-
-    def cells(name: str):
-        raw = table.iloc[:, index[name]].astype(str).str.strip()
-        lower = raw.str.lower()
-        empty = ((raw == "") | (lower == "nan") | lower.isin(missing_texts)).to_numpy()
-        return raw, empty
-
     def column(name: str, allow_nan: bool) -> np.ndarray:
-        raw, empty = cells(name)
-        if empty.any() and not allow_nan:
-            i = int(np.flatnonzero(empty)[0])
-            cell = str(raw.iloc[i])
-            what = "is empty or NaN" if cell.lower() in ("", "nan") else f"is '{cell}', a missing value"
-            raise ScenarioError(file, f"{line_of(i)}, {where(name)}",
-                                f"{what}; t, V, psi_dot and the truth columns d, alpha must be finite numbers (only "
-                                "a channel may be missing)")
-        values = parse_floats(raw.where(~empty, "nan").to_numpy(dtype=object))
-        bad = (np.isnan(values) & ~empty) | np.isinf(values)
-        if bad.any():
-            i = int(np.flatnonzero(bad)[0])
-            what = "must be finite" if np.isinf(values[i]) else "is not a number"
-            if name == "t" and _ISO.match(str(raw.iloc[i])):
-                what = (f"is an ISO 8601 timestamp, not a number of {fmt.units.get('t', 's')}; "
-                        + mapping_hint(fmt, "units: {t: iso8601}"))
-            elif i == 0 and not fmt.units_row and _is_unit(str(raw.iloc[i])):
-                what += f" (a units row? {mapping_hint(fmt, 'units_row: true')})"
-            elif allow_nan and str(raw.iloc[i]).lower() in _MISSING_WORDS:
-                what += (f" (no measurement? "
-                         f"{mapping_hint(fmt, 'missing: [' + repr(str(raw.iloc[i])) + ']')})")
-            elif str(raw.iloc[i])[:1] in ("#", "%") and not fmt.comment:
-                what += f" (a comment line? {mapping_hint(fmt, 'comment: ' + repr(str(raw.iloc[i])[0]))})"
-            elif fmt.delimiter != "," and "," in str(raw.iloc[i]) and not any(ch.isalpha() for ch in str(raw.iloc[i])):
-                what += " (a decimal comma? write numbers with a decimal point)"
-            raise ScenarioError(file, f"{line_of(i)}, {where(name)}", what)
-        factor = fmt.factors.get(name, 1.0)
-        return values * factor if factor != 1.0 else values
+        raw = table.iloc[:, index[name]].astype(str).to_numpy(dtype=object)
+        return cell_values(raw, name, fmt, file, lambda i: f"{line_of(i)}, {where(name)}", allow_missing=allow_nan)
 
     if fmt.units.get("t") == ISO_TIME:
-        raw, empty = cells("t")
-        if empty.any():
-            i = int(np.flatnonzero(empty)[0])
-            raise ScenarioError(file, f"{line_of(i)}, {where('t')}", "is empty or missing; every sample needs a time")
-        t = _iso_seconds(raw.to_numpy(dtype=object), lambda i: f"{line_of(i)}, {where('t')}", file)
+        raw = table.iloc[:, index["t"]].astype(str).to_numpy(dtype=object)
+        t = iso_seconds(raw, lambda i: f"{line_of(i)}, {where('t')}", file)
     else:
         t = column("t", False)
     steps = np.diff(t)
     if np.any(steps <= 0):
         i = int(np.flatnonzero(steps <= 0)[0]) + 1
-        what = "repeats the time before it" if steps[i - 1] == 0 else "goes back in time"
-        raise ScenarioError(file, f"{line_of(i)}, {where('t')}", f"{what} (t = {t[i]:g} s after {t[i - 1]:g} s); "
-                                                                 "times must be strictly increasing")
+        raise ScenarioError(file, f"{line_of(i)}, {where('t')}", time_order_reason(float(t[i]), float(t[i - 1])))
     V = column("V", False)
     w = column("psi_dot", False)
     y = np.stack([column(c, True) for c in channels], axis=-1)
@@ -539,9 +500,13 @@ def _units_row(data: bytes, start: int, skip: int, file: str, delimiter: str) ->
         if end - header_end - 1 > MAX_HEADER_CHARS:
             raise ScenarioError(file, f"line {skip + 2}", f"the units row is longer than {MAX_HEADER_CHARS} "
                                                           "characters")
-    line = data[header_end + 1:end]
+    return units_row_cells(data[header_end + 1:end], f"line {skip + 2}", file, delimiter)
+
+
+def units_row_cells(line: bytes, at: str, file: str, delimiter: str) -> list[str]:
+    """The cells of a units row ``line`` (without its newline), for :func:`read_log` and a stream alike."""
     if b'"' in line:
-        raise ScenarioError(file, f"line {skip + 2}", "the units row holds a quote; units are plain words")
+        raise ScenarioError(file, at, "the units row holds a quote; units are plain words")
     return csv_columns(line, file, MAX_LOG_COLUMNS, MAX_HEADER_CHARS, "log's units row",
                        delimiter=delimiter.encode(), unique=False)
 
@@ -575,30 +540,113 @@ def _check_units_row(file: str, line: str, cells: list[str], index: Mapping[str,
                                 "column mapped to the right one of the file's?")
 
 
-def _iso_seconds(cells: np.ndarray, at: Callable[[int], str], file: str) -> np.ndarray:
-    """Seconds from the first sample of ISO 8601 timestamps, all with a UTC offset or all without."""
-    times = []
-    aware = None
+def time_order_reason(t: float, before: float, before_line: int | None = None) -> str:
+    """Why a time ``t`` (s) after ``before`` is refused (equal or earlier): the rule of :func:`read_log` and of a
+    stream (:mod:`electroloc.logstream`, which also names the line of the time before)."""
+    what = "repeats the time before it" if t == before else "goes back in time"
+    at = f" at line {before_line}" if before_line is not None else ""
+    return f"{what} (t = {t:g} s after {before:g} s{at}); times must be strictly increasing"
+
+
+def cell_values(cells: np.ndarray, name: str, fmt: LogFormat, file: str, at: Callable[[int], str], *,
+                allow_missing: bool, first: int = 0) -> np.ndarray:
+    """The SI values of one column's text cells: how a log's cells become numbers, for :func:`read_log` and for a
+    stream of rows (:mod:`electroloc.logstream`) alike.
+
+    Parameters
+    ----------
+    cells : ndarray of str (object)
+        The column's cells, in file order (all the log's, or one row's).
+    name : str
+        electroloc's name of the column (``t``, ``V``, a channel, ...).
+    fmt : LogFormat
+        The ``log:`` block: the column's unit (its factor to SI), the
+        ``missing:`` texts, and what the hints name. Not for an ``iso8601``
+        time column (:func:`iso_seconds`).
+    at : callable
+        The location of cell ``i`` in messages (``line 9, column I``).
+    allow_missing : bool
+        A channel: an empty, ``nan`` or ``missing:`` cell is NaN (no
+        measurement). Otherwise such a cell is refused.
+    first : int
+        The index of ``cells[0]`` among the log's data rows (the hint that
+        the first row is a units row is given only there).
+
+    Raises
+    ------
+    ScenarioError
+        A cell missing where a number is needed, not a number or infinite,
+        with the hint that explains it (a units row, an ISO time, a missing
+        text, a comment line, a decimal comma) and the ``log:`` line to add.
+    """
+    raw = np.array([str(c).strip() for c in cells], dtype=object)
+    lower = [c.lower() for c in raw]
+    missing_texts = {m.lower() for m in fmt.missing}
+    empty = np.array([c == "" or c == "nan" or c in missing_texts for c in lower], dtype=bool)
+    if empty.any() and not allow_missing:
+        i = int(np.flatnonzero(empty)[0])
+        cell = str(raw[i])
+        what = "is empty or NaN" if cell.lower() in ("", "nan") else f"is '{cell}', a missing value"
+        raise ScenarioError(file, at(i), f"{what}; t, V, psi_dot and the truth columns d, alpha must be finite "
+                                         "numbers (only a channel may be missing)")
+    values = parse_floats(np.where(empty, "nan", raw).astype(object))
+    bad = (np.isnan(values) & ~empty) | np.isinf(values)
+    if bad.any():
+        i = int(np.flatnonzero(bad)[0])
+        cell = str(raw[i])
+        what = "must be finite" if np.isinf(values[i]) else "is not a number"
+        if name == "t" and _ISO.match(cell):
+            what = (f"is an ISO 8601 timestamp, not a number of {fmt.units.get('t', 's')}; "
+                    + mapping_hint(fmt, "units: {t: iso8601}"))
+        elif i + first == 0 and not fmt.units_row and _is_unit(cell):
+            what += f" (a units row? {mapping_hint(fmt, 'units_row: true')})"
+        elif allow_missing and cell.lower() in _MISSING_WORDS:
+            what += f" (no measurement? {mapping_hint(fmt, 'missing: [' + repr(cell) + ']')})"
+        elif cell[:1] in ("#", "%") and not fmt.comment:
+            what += f" (a comment line? {mapping_hint(fmt, 'comment: ' + repr(cell[0]))})"
+        elif fmt.delimiter != "," and "," in cell and not any(ch.isalpha() for ch in cell):
+            what += " (a decimal comma? write numbers with a decimal point)"
+        raise ScenarioError(file, at(i), what)
+    factor = fmt.factors.get(name, 1.0)
+    return values * factor if factor != 1.0 else values
+
+
+def iso_timestamp(cell: str, at: str, file: str) -> datetime.datetime:
+    """One ISO 8601 time cell (``units: {t: iso8601}``) as a naive UTC (or zone-less) datetime, and whether it
+    gave a UTC offset (the attribute ``tzinfo`` of the result is kept for that)."""
+    text = str(cell).strip()
+    if not text or text.lower() == "nan":
+        raise ScenarioError(file, at, "is empty or missing; every sample needs a time")
+    try:
+        if len(text) > 40 or not _ISO.match(text):
+            raise ValueError
+        return datetime.datetime.fromisoformat(text)
+    except ValueError:
+        raise ScenarioError(file, at, "is not an ISO 8601 timestamp (e.g. 2024-05-01T12:00:00.020, with an "
+                                      "optional Z or +02:00), as the log: block's units: {t: iso8601} says") from None
+
+
+def iso_offset(value: datetime.datetime, first: datetime.datetime, at: str, file: str) -> float:
+    """Seconds from ``first`` to ``value`` (both from :func:`iso_timestamp`), exact to the microsecond whatever the
+    clock's date; both must give a UTC offset, or neither."""
+    if (value.tzinfo is None) != (first.tzinfo is None):
+        raise ScenarioError(file, at, "mixes timestamps with and without a UTC offset; give every one, or none")
+
+    def naive(v: datetime.datetime) -> datetime.datetime:
+        return v.astimezone(datetime.UTC).replace(tzinfo=None) if v.tzinfo is not None else v
+
+    return float((naive(value) - naive(first)) // _MICROSECOND) * 1e-6
+
+
+def iso_seconds(cells: np.ndarray, at: Callable[[int], str], file: str) -> np.ndarray:
+    """Seconds from the first sample of ISO 8601 timestamps (:func:`iso_timestamp`, :func:`iso_offset`)."""
+    first: datetime.datetime | None = None
+    out = np.empty(len(cells), dtype=np.float64)
     for i, c in enumerate(cells):
-        text = str(c).strip()
-        try:
-            if len(text) > 40 or not _ISO.match(text):
-                raise ValueError
-            value = datetime.datetime.fromisoformat(text)
-        except ValueError:
-            raise ScenarioError(file, at(i), "is not an ISO 8601 timestamp (e.g. 2024-05-01T12:00:00.020, with an "
-                                             "optional Z or +02:00), as the log: block's units: {t: iso8601} says") \
-                from None
-        has_zone = value.tzinfo is not None
-        if aware is None:
-            aware = has_zone
-        elif has_zone != aware:
-            raise ScenarioError(file, at(i), "mixes timestamps with and without a UTC offset; give every one, or "
-                                             "none")
-        times.append(value.astimezone(datetime.UTC).replace(tzinfo=None) if has_zone else value)
-    first = times[0]
-    # Whole microseconds, then seconds: exact to the microsecond, whatever the clock's date.
-    return np.array([(v - first) // _MICROSECOND for v in times], dtype=np.float64) * 1e-6
+        value = iso_timestamp(c, at(i), file)
+        first = value if first is None else first
+        out[i] = iso_offset(value, first, at(i), file)
+    return out
 
 
 def parse_floats(cells: np.ndarray) -> np.ndarray:

@@ -28,7 +28,7 @@ from .scenario.model import LogFormat
 if TYPE_CHECKING:  # pragma: no cover
     from .logs import Log
 
-__all__ = ["PLAUSIBILITY", "Plausible", "check_log", "check_scale", "expected_free_value", "mapping_hint",
+__all__ = ["PLAUSIBILITY", "Plausible", "check_log", "check_samples", "check_scale", "check_window", "expected_free_value", "mapping_hint",
            "plausibility_table"]
 
 
@@ -146,6 +146,23 @@ def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacin
             except ElectrolocError:
                 free_value = None
             detection = detection or load_sensor(name).detection
+    check_samples(log, log_format, line_of=line_of, where=where)
+    check_window(log, spacing=spacing, detection=detection, free_value=free_value, log_format=log_format,
+                 where=where)
+
+
+def _fix(fmt: LogFormat | None, name: str, unit: str) -> str:
+    return mapping_hint(fmt, f"units: {{{name}: {unit}}}")
+
+
+def check_samples(log: Log, log_format: LogFormat | None = None, *, line_of: Callable[[int], str] | None = None,
+                  where: Callable[[str], str] | None = None) -> None:
+    """The checks of :func:`check_log` that judge each sample alone: the speed, the yaw rate, the truth angle.
+
+    ``electroloc track`` makes them on every row as it arrives (a log of one
+    sample). Raises :class:`~electroloc.errors.ScenarioError` naming the
+    first implausible sample's line.
+    """
     fmt = log_format
     line_of = line_of or (lambda i: f"row {i + 1}")
     where = where or (lambda name: f"column {name}")
@@ -154,7 +171,7 @@ def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacin
     declared = fmt.units if fmt is not None else {}
 
     def fix(name: str, unit: str) -> str:
-        return mapping_hint(fmt, f"units: {{{name}: {unit}}}")
+        return _fix(fmt, name, unit)
 
     checks: list[tuple[str, np.ndarray, Plausible, str, tuple[str, ...]]] = [
         ("V", np.abs(log.V), limits["max_speed"], "m/s", ("cm/s", "mm/s")),
@@ -176,6 +193,26 @@ def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacin
                 hint = f": is it in {' or '.join(likely)}? {fix(name, likely[0])}"
             raise ScenarioError(file, f"{line_of(i)}, {where(name)}",
                                 f"{flat[i]:.4g} {si} is implausible (a log's {limit.rule}){hint}")
+
+
+def check_window(log: Log, *, spacing: float | None = None, detection: str | None = None,
+                 free_value: float | None = None, log_format: LogFormat | None = None,
+                 where: Callable[[str], str] | None = None) -> None:
+    """The checks of :func:`check_log` that judge samples together: the median step, the distance per median step
+    against the sensor's length (``spacing``), the detection channel's scale (:func:`check_scale`).
+
+    ``electroloc track`` makes them once, on its first rows
+    (:data:`electroloc.logstream.WINDOW_SAMPLES`).
+    """
+    fmt = log_format
+    where = where or (lambda name: f"column {name}")
+    file = log.path
+    limits = PLAUSIBILITY
+    declared = fmt.units if fmt is not None else {}
+
+    def fix(name: str, unit: str) -> str:
+        return _fix(fmt, name, unit)
+
     if log.n_samples >= 2:
         step = float(np.median(np.diff(log.t)))
         speed = float(np.median(np.abs(log.V)))
