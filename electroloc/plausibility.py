@@ -28,7 +28,8 @@ from .scenario.model import LogFormat
 if TYPE_CHECKING:  # pragma: no cover
     from .logs import Log
 
-__all__ = ["PLAUSIBILITY", "Plausible", "check_log", "check_samples", "check_scale", "check_window", "expected_free_value", "mapping_hint",
+__all__ = ["PLAUSIBILITY", "Plausible", "check_log", "check_samples", "check_scale", "check_window",
+           "expected_free_value", "mapping_hint",
            "plausibility_table"]
 
 
