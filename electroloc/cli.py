@@ -549,17 +549,6 @@ def estimate(log: Path, config: Path, out: Path, observers, sensor: str | None, 
     _progress(f"wrote {out}")
 
 
-def _unit_check_value(spec, model) -> float | None:
-    """The far-field value of the detection channel a log's unit check compares with, or None for no check.
-
-    The observer's model value, when the model is symbolic (a numeric
-    model's would need its table) and its ``free_value`` is ``model``.
-    """
-    if model.supports("symbolic") and spec.free_value == "model":
-        return float(spec.bound_sensor().free_values()[model.channels.index(model.detection)])
-    return None
-
-
 class _StreamError(Exception):
     """A track error that ends the stream whatever --on-bad-row says (a bad header, a unit error)."""
 
@@ -612,15 +601,13 @@ def track(config: Path, observer: str | None, follow: Path | None, idle_timeout:
     import sys
     from typing import BinaryIO
 
-    import numpy as np
-
     from .errors import SampleError, ScenarioError
     from .estimate import ESTIMATE_COLUMNS
     from .interrupts import stop_requests
-    from .logs import Log, check_scale
-    from .logstream import LogRowReader, read_lines
+    from .logstream import LogRowReader, PlausibilityWindow, read_lines
     from .online import OnlineEstimator
     from .outputs import csv_row
+    from .plausibility import PlausibilityError, expected_free_value
     from .plugins import load_sensor
     from .scenario import load_config
 
@@ -639,8 +626,6 @@ def track(config: Path, observer: str | None, follow: Path | None, idle_timeout:
         raise
     spec = estimator.spec
     model = load_sensor(spec.sensor)
-    unit_value = _unit_check_value(spec, model)
-    detection = estimator.rule.channel
     source = str(follow) if follow is not None else "<stdin>"
     stream: BinaryIO
     if follow is not None:
@@ -654,70 +639,73 @@ def track(config: Path, observer: str | None, follow: Path | None, idle_timeout:
     else:
         stream = sys.stdin.buffer
     out = sys.stdout
-    reader = LogRowReader(source, spec.sensor, estimator.channels)
+    # The configuration's log: block and plausibility checks, as read_log(path, config=cfg) applies them.
+    reader = LogRowReader(source, spec.sensor, estimator.channels, cfg.log_format)
+    window = PlausibilityWindow(reader, spacing=float(cfg.params["spacing"]), detection=model.detection,
+                                free_value=expected_free_value(cfg, spec.sensor))
     _progress(f"track: observer {spec.name} ({spec.filter} on {spec.sensor}, {estimator.n_runs} initial "
               f"estimate(s)), reading {source}")
     samples = skipped = 0
-    header_written = checked = False
+    header_written = False
 
     def summary() -> str:
         when = estimator.detection_sample
         detected = "no detection" if when is None else f"detection at sample {when}"
         return f"{samples} sample(s), {skipped} bad row(s) skipped, {detected}"
 
-    def sample(number: int, raw: bytes | None):
-        """The line's row and the estimator's result (None for a header or comment line).
+    def take(number: int, raw: bytes | None):
+        """The line's row (None for a header, units row or comment line).
 
-        A bad row raises ScenarioError; a bad header or a unit error (every
-        row would be wrong) raises it wrapped in _StreamError."""
-        nonlocal checked
-        header = reader.columns is None
+        A bad row raises ScenarioError; a bad header or units row, or an
+        implausible sample (a unit read wrong: every row would be wrong),
+        raises it wrapped in _StreamError."""
+        header = not reader.ready
         try:
-            row = reader.take(number, raw)
+            return reader.take(number, raw)
+        except PlausibilityError as exc:
+            raise _StreamError(exc) from None
         except ScenarioError as exc:
             raise (_StreamError(exc) if header else exc) from None
-        if row is None:
-            return None, None
-        if unit_value is not None and not checked and not math.isnan(row.y[detection]):
-            one = Log(spec.sensor, estimator.channels, np.array([row.t]), np.array([row.V]),
-                      np.array([row.psi_dot]), np.array([row.y]), path=source)
-            try:
-                check_scale(one, model.detection, unit_value)
-            except ScenarioError as exc:
-                raise _StreamError(ScenarioError(source, f"line {number}, column {model.detection}",
-                                                 exc.reason)) from None
-            checked = True
+
+    def emit(row) -> None:
+        nonlocal samples, header_written
         try:
-            return row, estimator.step(row.t, row.V, row.psi_dot, row.y)
+            result = estimator.step(row.t, row.V, row.psi_dot, row.y)
         except SampleError as exc:  # the reader checks the rows first: a backstop
-            raise ScenarioError(source, f"line {number}", exc.reason) from None
+            raise ScenarioError(source, f"line {row.line}", exc.reason) from None
+        samples += 1
+        text = "".join(csv_row(r) for r in result.rows(spec.name, row.d, row.alpha))
+        if not header_written:  # with the first row: an input refused before it writes nothing
+            text = ",".join(ESTIMATE_COLUMNS) + "\n" + text
+            header_written = True
+        out.write(text)
+        out.flush()
+        for w in result.warnings:
+            _progress(f"warning: {w}")
+        if estimator.detection_sample == result.sample:
+            _progress(f"track: detection at t = {result.t:.6g} s (line {row.line})")
 
     try:
         with stop_requests() as stop:
-            for number, raw in read_lines(stream, stop, follow=follow is not None, idle_timeout=idle_timeout):
-                try:
-                    row, result = sample(number, raw)
-                except _StreamError as exc:
-                    raise exc.error from None
-                except ScenarioError as exc:
-                    if on_bad_row == "stop":
-                        raise
-                    skipped += 1
-                    _progress(f"warning: {exc}; row skipped")
-                    continue
-                if row is None:
-                    continue
-                samples += 1
-                text = "".join(csv_row(r) for r in result.rows(spec.name, row.d, row.alpha))
-                if not header_written:  # with the first row: an input refused before it writes nothing
-                    text = ",".join(ESTIMATE_COLUMNS) + "\n" + text
-                    header_written = True
-                out.write(text)
-                out.flush()
-                for w in result.warnings:
-                    _progress(f"warning: {w}")
-                if estimator.detection_sample == result.sample:
-                    _progress(f"track: detection at t = {result.t:.6g} s (line {row.line})")
+            try:
+                for number, raw in read_lines(stream, stop, follow=follow is not None, idle_timeout=idle_timeout):
+                    try:
+                        row = take(number, raw)
+                    except _StreamError as exc:
+                        raise exc.error from None
+                    except ScenarioError as exc:
+                        if on_bad_row == "stop":
+                            raise
+                        skipped += 1
+                        _progress(f"warning: {exc}; row skipped")
+                        continue
+                    if row is not None:
+                        window.add(row)  # before the row is stepped (a refused row is not written); stops
+                        emit(row)
+            except Interrupted:
+                window.finish()  # a window the input ended before filling is judged all the same
+                raise
+            window.finish()
     except Interrupted as exc:
         _progress(f"track: ended by {exc.name}: {summary()}")
         ctx.exit(0 if follow is not None else exc.exit_status)

@@ -238,6 +238,13 @@ def _shown_column(name: str, i: int) -> str:
     return f"'{name}'" if _printable(name) else f"number {i + 1}"
 
 
+def column_where(fmt: LogFormat, name: str, index: Mapping[str, int]) -> str:
+    """How messages name electroloc's column ``name``: ``column t``, or for a mapped one ``column t ('Time (ms)')``
+    (``index``: its position in the file, :func:`column_index`)."""
+    mapped = fmt.file_column(name)
+    return f"column {name}" if mapped == name else f"column {name} ({_shown_column(mapped, index[name])})"
+
+
 def _for_config(config, sensor, channels, free_value, detection):
     """The sensor, channels, free value and detection channel a configuration gives a log."""
     from .plugins import load_sensor
@@ -352,12 +359,10 @@ def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str
         raise ScenarioError(file, "header", f"log format {header['_version'][:10]} is not the one this electroloc "
                                             f"reads (v{LOG_VERSION})")
     columns = [str(c).strip() for c in table.columns]
-    index = _column_index(file, columns, sensor, channels, fmt)
+    index = column_index(file, columns, sensor, channels, fmt)
 
     def where(name: str) -> str:
-        """``column t``, or for a mapped one ``column t ('Time (ms)')``."""
-        mapped = fmt.file_column(name)
-        return f"column {name}" if mapped == name else f"column {name} ({_shown_column(mapped, index[name])})"
+        return column_where(fmt, name, index)
 
     def line_of(i: int) -> str:
         """Where data row ``i`` is (called once, for the error): its file line (pandas skips blank and comment
@@ -419,7 +424,7 @@ def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str
     return log
 
 
-def _column_index(file: str, columns: list[str], sensor: str, channels: Sequence[str],
+def column_index(file: str, columns: list[str], sensor: str, channels: Sequence[str],
                   fmt: LogFormat) -> dict[str, int]:
     """electroloc's column name -> its position in the file, through the log: block's ``columns``."""
     names = ["t", "V", "psi_dot", *channels, "d", "alpha"]

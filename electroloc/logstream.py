@@ -1,19 +1,38 @@
-"""Logs as a stream: the CSV log format read one line at a time, for ``electroloc track``.
+"""Logs as a stream: a log read one line at a time, for ``electroloc track``.
 
 The format is the one :func:`electroloc.logs.read_log` reads
-(``docs/logs.md``): a header line ``t,V,psi_dot,<channels>[,d,alpha]``,
-then one row per sample. Here the rows arrive one by one, from a pipe or a
-file being appended to, so each is checked alone, by the same rules
-(:class:`LogRowReader`); a bad row is an error naming its line, and the
-caller decides whether the stream goes on. Lines starting with ``#`` and
-blank lines are skipped anywhere (an acquisition program may interleave
-comments). Every line is read with a bounded length
-(:func:`read_lines`): memory never grows with the input.
+(``docs/logs.md``), electroloc's own or a lab's as an observer
+configuration's ``log:`` block describes it (column names, units, a units
+row, a comment character, the delimiter, ``missing:`` texts, ISO 8601
+times). Here the rows arrive one by one, from a pipe or a file being
+appended to, so each is read alone (:class:`LogRowReader`), by the very
+functions ``read_log`` reads a whole file's columns with
+(:func:`~electroloc.logs.column_index` for the header,
+:func:`~electroloc.logs.cell_values` for a row's cells,
+:func:`~electroloc.logs.iso_timestamp` for ISO times, the units-row and
+time-order rules); a bad row is an error naming its line, and the caller
+decides whether the stream goes on.
+
+The plausibility checks of :data:`~electroloc.plausibility.PLAUSIBILITY`
+are made as ``read_log`` makes them, in streaming form: those that judge a
+sample alone on every row (:func:`~electroloc.plausibility.check_samples`),
+those that judge samples together once, on the first
+:data:`WINDOW_SAMPLES` rows or first second of data
+(:class:`PlausibilityWindow`).
+
+Before the header the rules are ``read_log``'s: a ``#`` first line (the
+header comment), blank lines and lines starting with the ``log:`` block's
+``comment`` are skipped, and any other line is the header. After it, a
+line starting with ``#`` or with ``comment`` and a blank line are skipped
+anywhere (an acquisition program may interleave comments). Every line is
+read with a bounded length (:func:`read_lines`): memory never grows with
+the input.
 """
 
 from __future__ import annotations
 
 import csv
+import datetime
 import math
 import time
 from collections.abc import Iterator, Sequence
@@ -23,15 +42,35 @@ from typing import BinaryIO
 import numpy as np
 
 from .errors import ScenarioError
+from .files import csv_columns
 from .interrupts import StopRequest
-from .logs import LOG_VERSION, _parse_header, parse_floats
+from .logs import (
+    LOG_VERSION,
+    MAX_HEADER_CHARS,
+    MAX_LOG_COLUMNS,
+    Log,
+    _check_header_format,
+    _check_units_row,
+    _parse_header,
+    cell_values,
+    column_index,
+    column_where,
+    iso_offset,
+    iso_timestamp,
+    time_order_reason,
+    units_row_cells,
+)
+from .plausibility import PLAUSIBILITY, check_samples, check_scale, check_window
+from .scenario.build import ISO_TIME
+from .scenario.model import LogFormat
 
-__all__ = ["MAX_LINE_BYTES", "LogRow", "LogRowReader", "read_lines"]
+__all__ = ["MAX_LINE_BYTES", "WINDOW_SAMPLES", "LogRow", "LogRowReader", "PlausibilityWindow", "read_lines"]
 
 #: The longest line read (bytes, without its newline); a longer one is a bad row.
 MAX_LINE_BYTES = 64 * 1024
-#: A speed or yaw rate beyond this (m/s, rad/s) is a unit error, as in read_log.
-MAX_INPUT = 100.0
+#: The rows the plausibility checks that judge samples together (the median step, the distance per median step)
+#: are made on: these many, or fewer spanning 1 s (PLAUSIBILITY's max_step), or all if the input ends first.
+WINDOW_SAMPLES = 20
 
 
 @dataclass(frozen=True)
@@ -49,7 +88,7 @@ class LogRow:
 
 
 class LogRowReader:
-    """The rules of the CSV log format, applied to one line at a time.
+    """The rules of the log format and of a ``log:`` block, applied to one line at a time.
 
     Parameters
     ----------
@@ -59,27 +98,49 @@ class LogRowReader:
         The sensor whose channels the log holds.
     channels : sequence of str
         Its channels, in the order :class:`LogRow` gives them.
+    log_format : LogFormat, optional
+        The observer configuration's ``log:`` block (default: electroloc's
+        own format).
 
     :meth:`take` is given every line in turn. Errors are
     :class:`~electroloc.errors.ScenarioError` naming the source, the line
-    and the column, worded as :func:`~electroloc.logs.read_log`'s.
+    and the column, worded as :func:`~electroloc.logs.read_log`'s (they are
+    made by the same functions).
     """
 
-    def __init__(self, source: str, sensor: str, channels: Sequence[str]):
+    def __init__(self, source: str, sensor: str, channels: Sequence[str], log_format: LogFormat | None = None):
         self.source = source
         self.sensor = sensor
         self.channels = tuple(channels)
+        self.format = log_format or LogFormat()
         self.columns: tuple[str, ...] | None = None
         self.has_truth = False
-        self._index: list[int] = []
+        self.index: dict[str, int] = {}
+        self._header_line = 0
+        self._units_pending = False
+        self._rows = 0
         self._last_t: float | None = None
         self._last_line = 0
+        self._iso_first: datetime.datetime | None = None
+
+    @property
+    def ready(self) -> bool:
+        """The header (and the units row, if the block says there is one) has been read."""
+        return self.columns is not None and not self._units_pending
+
+    def where(self, name: str) -> str:
+        """A column as messages name it (``column t ('Time (ms)')``), as read_log does."""
+        return column_where(self.format, name, self.index)
 
     def _error(self, line: int, where: str | None, reason: str) -> ScenarioError:
-        return ScenarioError(self.source, f"line {line}" + (f", column {where}" if where else ""), reason)
+        return ScenarioError(self.source, f"line {line}" + (f", {where}" if where else ""), reason)
+
+    def _at_line(self, line: int, exc: ScenarioError) -> ScenarioError:
+        """``exc`` (raised without a line) located at ``line``."""
+        return self._error(line, exc.key, exc.reason)
 
     def take(self, line: int, raw: bytes | None) -> LogRow | None:
-        """A line's sample, or None for the header, a comment or a blank line.
+        """A line's sample, or None for the header, the units row, a comment or a blank line.
 
         ``raw`` is the line's bytes, or None for a line over
         :data:`MAX_LINE_BYTES` (refused).
@@ -87,8 +148,9 @@ class LogRowReader:
         Raises
         ------
         ScenarioError
-            A bad header (the stream cannot go on) or a bad row (the caller
-            may skip it: the reader is left as it was).
+            A bad header or units row (the stream cannot go on: :attr:`ready`
+            is still false) or a bad row (the caller may skip it: the reader is
+            left as it was).
         """
         if raw is None:
             raise self._error(line, None, f"is longer than {MAX_LINE_BYTES} bytes; a log row is a few hundred")
@@ -98,82 +160,181 @@ class LogRowReader:
             raise self._error(line, None, "is not UTF-8 text") from None
         text = text.rstrip("\r\n")
         stripped = text.strip()
+        fmt = self.format
+        if self.columns is None:
+            return self._before_header(line, text, stripped)
+        if self._units_pending:
+            cells = units_row_cells(text.encode("utf-8"), f"line {line}", self.source, fmt.delimiter)
+            _check_units_row(self.source, f"line {line}", cells, self.index, fmt, self.where)
+            self._units_pending = False
+            return None
         if not stripped:
             return None
         if stripped.startswith("#"):
-            header = _parse_header(stripped)
-            if header.get("_version") not in (None, f"v{LOG_VERSION}"):
-                raise self._error(line, None, f"log format {header['_version'][:10]} is not the one this electroloc "
-                                              f"reads (v{LOG_VERSION})")
+            self._check_version(line, stripped)
             return None
-        cells = self._cells(line, text)
-        if self.columns is None:
-            self._header(line, cells)
+        if fmt.comment and stripped.startswith(fmt.comment):
             return None
-        return self._row(line, cells)
+        return self._row(line, self._cells(line, text))
+
+    def _check_version(self, line: int, text: str) -> None:
+        header = _parse_header(text)
+        if header.get("_version") not in (None, f"v{LOG_VERSION}"):
+            raise self._error(line, None, f"log format {header['_version'][:10]} is not the one this electroloc "
+                                          f"reads (v{LOG_VERSION})")
+
+    def _before_header(self, line: int, text: str, stripped: str) -> None:
+        """read_log's rules before the header (:func:`~electroloc.logs.csv_head`), then the header's."""
+        fmt = self.format
+        if line == 1 and text.startswith("#"):
+            self._check_version(line, stripped)
+            return None
+        if not stripped or (fmt.comment and text.lstrip().startswith(fmt.comment)):
+            return None
+        data = text.encode("utf-8")
+        _check_header_format(data, 0, line - 1, self.source, fmt)
+        if '"' in text:
+            names = {",": "commas", ";": "semicolons", "\t": "tabs"}.get(fmt.delimiter, fmt.delimiter)
+            raise self._error(line, None, f"the header line holds a quote; column names are plain names separated "
+                                          f"by {names}")
+        try:
+            cells = csv_columns(data, self.source, MAX_LOG_COLUMNS, MAX_HEADER_CHARS, "log",
+                                delimiter=fmt.delimiter.encode("utf-8"))
+            index = column_index(self.source, [c.strip() for c in cells], self.sensor, self.channels, fmt)
+        except ScenarioError as exc:
+            raise self._at_line(line, exc) from None
+        self.columns = tuple(c.strip() for c in cells)
+        self.index = index
+        self.has_truth = "d" in index
+        self._header_line = line
+        self._units_pending = fmt.units_row
+        return None
 
     def _cells(self, line: int, text: str) -> list[str]:
         try:
-            cells = next(csv.reader([text], skipinitialspace=True), [])
+            cells = next(csv.reader([text], delimiter=self.format.delimiter, skipinitialspace=True), [])
         except csv.Error:
             raise self._error(line, None, "cannot be read as a CSV row") from None
         return [c.strip() for c in cells]
-
-    def _header(self, line: int, cells: list[str]) -> None:
-        """Check the column names as read_log does."""
-        for c in cells:
-            if cells.count(c) > 1:
-                raise self._error(line, c[:30], "is named twice in the header")
-        allowed = ["t", "V", "psi_dot", *self.channels, "d", "alpha"]
-        for i, c in enumerate(cells):
-            if c not in allowed:
-                name = c if c.isidentifier() and c.isascii() and len(c) <= 31 else f"number {i + 1}"
-                raise self._error(line, name, f"is not a column of a '{self.sensor}' log; expected t, V, psi_dot, "
-                                              f"{', '.join(self.channels)} and optionally d, alpha")
-        for c in ("t", "V", "psi_dot", *self.channels):
-            if c not in cells:
-                raise self._error(line, c, f"missing; a '{self.sensor}' log needs t, V, psi_dot, "
-                                           f"{', '.join(self.channels)}")
-        if ("d" in cells) != ("alpha" in cells):
-            raise self._error(line, "d" if "d" not in cells else "alpha",
-                              "missing: the truth columns d and alpha go together")
-        self.columns = tuple(cells)
-        self.has_truth = "d" in cells
-        order = ["t", "V", "psi_dot", *self.channels] + (["d", "alpha"] if self.has_truth else [])
-        self._index = [cells.index(c) for c in order]
 
     def _row(self, line: int, cells: list[str]) -> LogRow:
         columns = self.columns
         assert columns is not None
         if len(cells) != len(columns):
             raise self._error(line, None, f"has {len(cells)} fields; the header has {len(columns)}")
-        names = [columns[i] for i in self._index]
-        raw = [cells[i] for i in self._index]
-        empty = [c == "" or c.lower() == "nan" for c in raw]
-        values = parse_floats(np.array([("nan" if e else c) for c, e in zip(raw, empty)], dtype=object)).tolist()
-        n_channels = len(self.channels)
-        for j, (name, value, is_empty) in enumerate(zip(names, values, empty)):
-            channel = 3 <= j < 3 + n_channels
-            if is_empty and not channel:
-                raise self._error(line, name, "is empty or NaN; t, V, psi_dot and the truth columns d, alpha must "
-                                              "be finite numbers (only a channel may be missing)")
-            if math.isinf(value):
-                raise self._error(line, name, "must be finite")
-            if value != value and not is_empty:
-                raise self._error(line, name, "is not a number")
-        t, V, w = values[:3]
-        for name, value in (("V", V), ("psi_dot", w)):
-            if abs(value) > MAX_INPUT:
-                raise self._error(line, name, "exceeds 100 (m/s or rad/s); check its unit")
+        fmt, source, index = self.format, self.source, self.index
+
+        def value(name: str, allow_missing: bool = False) -> float:
+            at = f"line {line}, {self.where(name)}"
+            one = np.array([cells[index[name]]], dtype=object)
+            return float(cell_values(one, name, fmt, source, lambda _: at, allow_missing=allow_missing,
+                                     first=self._rows)[0])
+
+        iso_first = self._iso_first
+        if fmt.units.get("t") == ISO_TIME:
+            at = f"line {line}, {self.where('t')}"
+            stamp = iso_timestamp(cells[index["t"]], at, source)
+            iso_first = stamp if iso_first is None else iso_first
+            t = iso_offset(stamp, iso_first, at, source)
+        else:
+            t = value("t")
         if self._last_t is not None and not t > self._last_t:
-            what = "repeats the time before it" if t == self._last_t else "goes back in time"
-            raise self._error(line, "t", f"{what} (t = {t:g} s after {self._last_t:g} s at line {self._last_line}); "
-                                         "times must be strictly increasing")
-        self._last_t, self._last_line = t, line
-        y = values[3:3 + n_channels]
+            raise self._error(line, self.where("t"), time_order_reason(t, self._last_t, self._last_line))
+        V, w = value("V"), value("psi_dot")
+        y = [value(c, True) for c in self.channels]
+        d = alpha = math.nan
         if self.has_truth:
-            return LogRow(line, t, V, w, y, values[-2], values[-1])
-        return LogRow(line, t, V, w, y)
+            d, alpha = value("d"), value("alpha")
+        row = LogRow(line, t, V, w, y, d, alpha)
+        check_samples(self.one_row_log([row]), fmt, line_of=lambda _: f"line {line}", where=self.where)
+        self._last_t, self._last_line, self._iso_first = t, line, iso_first
+        self._rows += 1
+        return row
+
+    def one_row_log(self, rows: Sequence[LogRow]) -> Log:
+        """``rows`` as a :class:`~electroloc.logs.Log` (for the plausibility checks)."""
+        truth = self.has_truth
+        return Log(self.sensor, self.channels, np.array([r.t for r in rows]), np.array([r.V for r in rows]),
+                   np.array([r.psi_dot for r in rows]), np.array([r.y for r in rows], dtype=np.float64).reshape(
+                       len(rows), len(self.channels)),
+                   np.array([r.d for r in rows]) if truth else None,
+                   np.array([r.alpha for r in rows]) if truth else None, path=self.source)
+
+
+class PlausibilityWindow:
+    """The plausibility checks of ``read_log`` made on a stream as soon as enough rows have arrived to judge.
+
+    :meth:`add` is given every good row before the estimator sees it:
+
+    * the detection channel's scale (:func:`~electroloc.plausibility.check_scale`,
+      against the model's free value) on the first row that measures it,
+      so that a current in mA is refused before any row is written;
+    * the median step and the distance per median step against the
+      sensor's length (:func:`~electroloc.plausibility.check_window`, as on
+      a whole log) once the window is full: :data:`WINDOW_SAMPLES` rows, or
+      rows spanning :data:`~electroloc.plausibility.PLAUSIBILITY`
+      ``max_step`` (1 s), whichever comes first; so a time in ms read as s
+      is refused at its second row. :meth:`finish` judges a window the
+      input ended (or was stopped) before filling.
+
+    Rows are not held back (a robot gets every estimate as its row
+    arrives): a window refused after its first rows means those rows'
+    estimates were written, and the stream ends with exit status 2.
+
+    Parameters
+    ----------
+    reader : LogRowReader
+        The rows' reader (its source, columns and ``log:`` block).
+    spacing, detection, free_value
+        As for :func:`~electroloc.plausibility.check_window` (``free_value``
+        None: no scale check).
+    """
+
+    def __init__(self, reader: LogRowReader, *, spacing: float | None, detection: str | None,
+                 free_value: float | None, size: int = WINDOW_SAMPLES):
+        self.reader = reader
+        self.spacing = spacing
+        self.detection = detection
+        self.free_value = free_value
+        self.size = size
+        self.rows: list[LogRow] = []
+        self.judged = False
+        self._scale_pending = free_value is not None and detection is not None and detection in reader.channels
+
+    def add(self, row: LogRow) -> None:
+        """Check ``row`` with the rows before it. Raises ScenarioError (every row would be wrong: the stream
+        must stop)."""
+        if self._scale_pending:
+            assert self.detection is not None and self.free_value is not None
+            if not math.isnan(row.y[self.reader.channels.index(self.detection)]):
+                self._scale_pending = False
+                try:
+                    check_scale(self.reader.one_row_log([row]), self.detection, self.free_value,
+                                self.reader.format, self.reader.where(self.detection))
+                except ScenarioError as exc:
+                    raise self._located([row], exc) from None
+        if self.judged:
+            return
+        self.rows.append(row)
+        if len(self.rows) >= self.size or row.t - self.rows[0].t >= PLAUSIBILITY["max_step"].value:
+            self.finish()
+
+    def finish(self) -> None:
+        """Judge the rows so far, if not yet judged (the window is full, or the input ended first)."""
+        rows, self.rows = self.rows, []
+        if self.judged or not rows:
+            return
+        self.judged = True
+        try:
+            check_window(self.reader.one_row_log(rows), spacing=self.spacing, log_format=self.reader.format,
+                         where=self.reader.where)
+        except ScenarioError as exc:
+            raise self._located(rows, exc) from None
+
+    def _located(self, rows: list[LogRow], exc: ScenarioError) -> ScenarioError:
+        """``exc`` naming the lines judged: ``line 9`` for one row, ``lines 3 to 22`` for several."""
+        lines = f"line {rows[0].line}" if len(rows) == 1 else f"lines {rows[0].line} to {rows[-1].line}"
+        return type(exc)(exc.file, f"{lines}, {exc.key}" if exc.key else lines, exc.reason)
 
 
 def read_lines(stream: BinaryIO, stop: StopRequest, *, follow: bool = False, idle_timeout: float | None = None,

@@ -28,9 +28,13 @@ from .scenario.model import LogFormat
 if TYPE_CHECKING:  # pragma: no cover
     from .logs import Log
 
-__all__ = ["PLAUSIBILITY", "Plausible", "check_log", "check_samples", "check_scale", "check_window",
-           "expected_free_value", "mapping_hint",
-           "plausibility_table"]
+__all__ = ["PLAUSIBILITY", "PlausibilityError", "Plausible", "check_log", "check_samples", "check_scale",
+           "check_window", "expected_free_value", "mapping_hint", "plausibility_table"]
+
+
+class PlausibilityError(ScenarioError):
+    """A log refused by a plausibility check (:data:`PLAUSIBILITY`): a unit read wrong, so that every row is
+    wrong (``electroloc track`` stops on it whatever ``--on-bad-row`` says)."""
 
 
 @dataclass(frozen=True)
@@ -192,7 +196,7 @@ def check_samples(log: Log, log_format: LogFormat | None = None, *, line_of: Cal
                     typical = float(np.median(flat)) or float(flat.max())
                     likely = tuple(sorted(likely, key=lambda u: abs(math.log10(typical * UNITS[si][u]))))
                 hint = f": is it in {' or '.join(likely)}? {fix(name, likely[0])}"
-            raise ScenarioError(file, f"{line_of(i)}, {where(name)}",
+            raise PlausibilityError(file, f"{line_of(i)}, {where(name)}",
                                 f"{flat[i]:.4g} {si} is implausible (a log's {limit.rule}){hint}")
 
 
@@ -219,11 +223,11 @@ def check_window(log: Log, *, spacing: float | None = None, detection: str | Non
         speed = float(np.median(np.abs(log.V)))
         suspect_ms = declared.get("t", "s") == "s"
         if step >= limits["max_step"].value:
-            raise ScenarioError(file, where("t"), f"the median time step is {step:.4g} s; a log's is under "
+            raise PlausibilityError(file, where("t"), f"the median time step is {step:.4g} s; a log's is under "
                                 f"{limits['max_step'].value:g} s (tens of Hz)"
                                 + (f": is t in ms? {fix('t', 'ms')}" if suspect_ms else "; check its unit"))
         if spacing is not None and speed * step > limits["max_travel"].value * spacing:
-            raise ScenarioError(file, where("t"), f"the robot moves {speed * step:.3g} m in a median step "
+            raise PlausibilityError(file, where("t"), f"the robot moves {speed * step:.3g} m in a median step "
                                 f"({speed:.3g} m/s for {step:.4g} s), more than the sensor's length ({spacing:g} m): "
                                 "the times or the speed are in the wrong unit"
                                 + (f"; is t in ms? {fix('t', 'ms')}" if suspect_ms and step > 1e-3 else ""))
@@ -274,6 +278,6 @@ def check_scale(log: Log, detection: str, free_value: float, log_format: LogForm
             hint = (f": is the column in {unit} instead of {declared}? "
                     + mapping_hint(log_format, f"units: {{{detection}: {unit}}}"))
             break
-    raise ScenarioError(log.path, where or f"column {detection}",
+    raise PlausibilityError(log.path, where or f"column {detection}",
                         f"its typical value ({median:.3g}) is {ratio:.3g} times the model's free value "
                         f"({free_value:.3g} A){hint or '; check the unit (A) and the sensor parameters'}")

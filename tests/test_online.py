@@ -287,7 +287,6 @@ BAD = [
     ("0.02,1,0.1,0.0033,2.5,0.3", "line {n}, column t: goes back in time (t = 0.02 s after 0.03 s at line 6)"),
     ("0.052,1,inf,0.0033,2.5,0.3", "line {n}, column psi_dot: must be finite"),
     ("0.053,,0.1,0.0033,2.5,0.3", "line {n}, column V: is empty or NaN"),
-    ("0.054,1,200,0.0033,2.5,0.3", "line {n}, column psi_dot: exceeds 100 (m/s or rad/s)"),
     ("9" * 70_000, "line {n}: is longer than 65536 bytes"),
 ]
 
@@ -322,6 +321,10 @@ def test_track_refuses_a_bad_header_a_wrong_unit_and_bad_options(logged, tmp_pat
         (cfg, "t,V,psi_dot,J\n", "line 1, column J: is not a column of a 'two-spheres' log"),
         (cfg, "t,V,psi_dot,I\n0,1,0,3.3\n", "line 2, column I: its typical value (3.3) is 1e+03 times the model's "
                                              "free value (0.0033 A): is the column in mA instead of A?"),
+        # A sample no robot has (PLAUSIBILITY, as estimate checks a log): a unit read wrong, so it stops the stream.
+        (cfg, "t,V,psi_dot,I\n0,1,200,0.0033\n0.02,1,0.1,0.0033\n",
+         "<stdin>: line 2, column psi_dot: 200 rad/s is implausible (a log's |psi_dot| is at most 2 pi rad/s (one turn "
+         "a second)): is it in deg/s? add \"units: {psi_dot: deg/s}\" to the log: block of "),
         (cfg + ["--idle-timeout", "1"], "", "--idle-timeout: needs --follow"),
         (cfg + ["--follow", str(tmp_path / "none.csv")], "", "--follow: " + str(tmp_path / "none.csv") + ": not found"),
         (["track", "--config", str(tmp_path / "cfg-ekf.yaml")], "",
