@@ -162,7 +162,8 @@ class LogRowReader:
         stripped = text.strip()
         fmt = self.format
         if self.columns is None:
-            return self._before_header(line, text, stripped)
+            self._before_header(line, text, stripped)
+            return None
         if self._units_pending:
             cells = units_row_cells(text.encode("utf-8"), f"line {line}", self.source, fmt.delimiter)
             _check_units_row(self.source, f"line {line}", cells, self.index, fmt, self.where)
@@ -188,9 +189,9 @@ class LogRowReader:
         fmt = self.format
         if line == 1 and text.startswith("#"):
             self._check_version(line, stripped)
-            return None
+            return
         if not stripped or (fmt.comment and text.lstrip().startswith(fmt.comment)):
-            return None
+            return
         data = text.encode("utf-8")
         _check_header_format(data, 0, line - 1, self.source, fmt)
         if '"' in text:
@@ -208,7 +209,6 @@ class LogRowReader:
         self.has_truth = "d" in index
         self._header_line = line
         self._units_pending = fmt.units_row
-        return None
 
     def _cells(self, line: int, text: str) -> list[str]:
         try:
