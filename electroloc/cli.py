@@ -586,10 +586,13 @@ def track(config: Path, observer: str | None, follow: Path | None, idle_timeout:
           on_bad_row: str) -> None:
     """Run one observer online on log rows as they arrive: one estimate row per sample.
 
-    Reads the CSV log format (docs/logs.md: a header line t,V,psi_dot,
-    then the sensor's channels, optionally d,alpha; lines starting with #
-    are skipped) from standard input, or from FILE as it grows with
-    --follow, and writes to standard output, after each row, its rows of
+    Reads a CSV log as `electroloc estimate` does (docs/logs.md: a header
+    line t,V,psi_dot, then the sensor's channels, optionally d,alpha; or a
+    lab's own columns and units as the configuration's log: block
+    describes them), with its plausibility checks made as soon as there
+    is enough to judge (a refusal stops the stream), from standard input,
+    or from FILE as it grows with --follow, and writes to standard
+    output, after each row, its rows of
     estimates.csv (one per initial estimate; the columns and number format
     of `electroloc estimate`'s, which it reproduces on the same log).
     Warnings and bad rows go to stderr, each with its line number. Ends at
