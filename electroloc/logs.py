@@ -394,7 +394,7 @@ def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str
 
     if fmt.units.get("t") == ISO_TIME:
         raw = table.iloc[:, index["t"]].astype(str).to_numpy(dtype=object)
-        t = iso_seconds(raw, lambda i: f"{line_of(i)}, {where('t')}", file)
+        t = iso_seconds(raw, lambda i: f"{line_of(i)}, {where('t')}", file, fmt.missing)
     else:
         t = column("t", False)
     steps = np.diff(t)
@@ -584,17 +584,19 @@ def cell_values(cells: np.ndarray, name: str, fmt: LogFormat, file: str, at: Cal
         with the hint that explains it (a units row, an ISO time, a missing
         text, a comment line, a decimal comma) and the ``log:`` line to add.
     """
-    raw = np.array([str(c).strip() for c in cells], dtype=object)
-    lower = [c.lower() for c in raw]
-    missing_texts = {m.lower() for m in fmt.missing}
-    empty = np.array([c == "" or c == "nan" or c in missing_texts for c in lower], dtype=bool)
+    stripped = [str(c).strip() for c in cells]
+    no_value = {"", "nan", *(m.lower() for m in fmt.missing)}
+    empty = np.fromiter((c.lower() in no_value for c in stripped), dtype=bool, count=len(stripped))
+    raw = np.array(stripped, dtype=object)
     if empty.any() and not allow_missing:
         i = int(np.flatnonzero(empty)[0])
         cell = str(raw[i])
         what = "is empty or NaN" if cell.lower() in ("", "nan") else f"is '{cell}', a missing value"
         raise ScenarioError(file, at(i), f"{what}; t, V, psi_dot and the truth columns d, alpha must be finite "
                                          "numbers (only a channel may be missing)")
-    values = parse_floats(np.where(empty, "nan", raw).astype(object))
+    numbers = raw.copy()
+    numbers[empty] = "nan"
+    values = parse_floats(numbers)
     bad = (np.isnan(values) & ~empty) | np.isinf(values)
     if bad.any():
         i = int(np.flatnonzero(bad)[0])
@@ -616,11 +618,12 @@ def cell_values(cells: np.ndarray, name: str, fmt: LogFormat, file: str, at: Cal
     return values * factor if factor != 1.0 else values
 
 
-def iso_timestamp(cell: str, at: str, file: str) -> datetime.datetime:
-    """One ISO 8601 time cell (``units: {t: iso8601}``) as a naive UTC (or zone-less) datetime, and whether it
-    gave a UTC offset (the attribute ``tzinfo`` of the result is kept for that)."""
+def iso_timestamp(cell: str, at: str, file: str, missing: Sequence[str] = ()) -> datetime.datetime:
+    """One ISO 8601 time cell (``units: {t: iso8601}``) as a datetime, with its UTC offset if it gives one.
+
+    An empty, ``nan`` or ``missing`` cell (the ``log:`` block's texts) is refused: every sample needs a time."""
     text = str(cell).strip()
-    if not text or text.lower() == "nan":
+    if text.lower() in {"", "nan", *(m.lower() for m in missing)}:
         raise ScenarioError(file, at, "is empty or missing; every sample needs a time")
     try:
         if len(text) > 40 or not _ISO.match(text):
@@ -643,12 +646,12 @@ def iso_offset(value: datetime.datetime, first: datetime.datetime, at: str, file
     return float((naive(value) - naive(first)) // _MICROSECOND) * 1e-6
 
 
-def iso_seconds(cells: np.ndarray, at: Callable[[int], str], file: str) -> np.ndarray:
+def iso_seconds(cells: np.ndarray, at: Callable[[int], str], file: str, missing: Sequence[str] = ()) -> np.ndarray:
     """Seconds from the first sample of ISO 8601 timestamps (:func:`iso_timestamp`, :func:`iso_offset`)."""
     first: datetime.datetime | None = None
     out = np.empty(len(cells), dtype=np.float64)
     for i, c in enumerate(cells):
-        value = iso_timestamp(c, at(i), file)
+        value = iso_timestamp(c, at(i), file, missing)
         first = value if first is None else first
         out[i] = iso_offset(value, first, at(i), file)
     return out

@@ -233,7 +233,7 @@ class LogRowReader:
         iso_first = self._iso_first
         if fmt.units.get("t") == ISO_TIME:
             at = f"line {line}, {self.where('t')}"
-            stamp = iso_timestamp(cells[index["t"]], at, source)
+            stamp = iso_timestamp(cells[index["t"]], at, source, fmt.missing)
             iso_first = stamp if iso_first is None else iso_first
             t = iso_offset(stamp, iso_first, at, source)
         else:
