@@ -130,6 +130,29 @@ def test_iso_timestamps_stream_as_read_log_reads_them(lab, tmp_path):
                                           "without a UTC offset; give every one, or none")
     with pytest.raises(electroloc.ScenarioError, match=r"line 12, column t \('Time \(ms\)'\): mixes timestamps"):
         read_log(bad, config=electroloc.load_config(cfg))
+    # A time cell holding a missing: text: no sample without a time, in either.
+    lost = list(stamps[:60])
+    lost[7] = "NA"
+    bad = write_lab(frame.iloc[:60], tmp_path / "lost.csv", times=lost)
+    expected = estimate_error(bad, cfg, tmp_path / "out-lost")
+    assert expected == "line 12, column t ('Time (ms)'): is empty or missing; every sample needs a time"
+    result = run("track", "--config", str(cfg), "--observer", "Ofk1", stdin=bad.read_bytes())
+    assert result.exit_code == 0 and f"warning: <stdin>: {expected}; row skipped" in result.stderr
+
+
+@pytest.mark.parametrize("delimiter", [",", "\t"])
+def test_other_delimiters_stream_as_estimate_reads_them(lab, tmp_path, delimiter):
+    _, frame, _, _, _ = lab
+    path = write_lab(frame.iloc[:80], tmp_path / "lab.csv", delimiter=delimiter)
+    shown = "','" if delimiter == "," else '"\t"'
+    cfg = write_config(tmp_path, LOG_BLOCK.replace('delimiter: ";"', f"delimiter: {shown}"))
+    out = tmp_path / "out"
+    result = run("estimate", str(path), "--config", str(cfg), "--out", str(out))
+    assert result.exit_code == 0, result.output
+    expected = [r for r in (out / "estimates.csv").read_text().splitlines()[1:] if r.split(",")[1] == "Ofk1"]
+    proc = track(cfg, "Ofk1", path.read_bytes())
+    assert proc.returncode == 0, proc.stderr.decode()
+    assert by_init_then_time(proc.stdout.decode().splitlines()[1:]) == expected
 
 
 def test_the_lab_log_without_its_block_is_refused_by_track_with_estimate_s_message(lab, tmp_path):
