@@ -1,4 +1,4 @@
-"""Figures of the physics: a model's error map against a reference, errors along a run, calibration residuals.
+"""Figures of the physics: a model's error map against a reference, and errors along a run.
 
 Same conventions as the rest of :mod:`electroloc.plotting`: a Figure on its
 own canvas, the house style in a local context, ``ax=`` accepted.
@@ -6,19 +6,11 @@ own canvas, the house style in a local context, ``ax=`` accepted.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from . import COLUMN_WIDTH, PAGE_WIDTH, _axes_for, _styled, new_figure
+from .style import COLUMN_WIDTH, PAGE_WIDTH, _axes_for, _label, _styled, new_figure
 
-__all__ = ["along_figure", "calibration_figure", "error_map_figure"]
-
-CHANNEL_LABELS = {"I": r"$I$", "dI_front": r"$I_{f,r} - I_{f,l}$", "dI_rear": r"$I_{r,r} - I_{r,l}$"}
-
-
-def _label(channel: str) -> str:
-    return CHANNEL_LABELS.get(channel, channel)
+__all__ = ["along_figure", "error_map_figure"]
 
 
 def _symmetric_norm(values: np.ndarray, cap: float, log: bool = False):
@@ -115,39 +107,4 @@ def along_figure(errors, ax=None):
     axes[0].set_title(f"{errors.scenario}: {errors.model} against {errors.reference}", fontsize=7)
     axes[0].legend(fontsize=5.5, loc="best")
     axes[-1].set_xlabel("time $t$ (s)")
-    return fig
-
-
-@_styled
-def calibration_figure(cal, ax=None):
-    """Calibration residuals in noise standard deviations: against time, against the distance, and their histogram."""
-    chans = cal.channels
-
-    def make():
-        fig = new_figure(PAGE_WIDTH, 1.0 + 1.2 * len(chans))
-        return fig, list(fig.subplots(len(chans), 3, squeeze=False).ravel())
-
-    fig, axes = _axes_for(ax, 3 * len(chans), make)
-    r = cal.residuals
-    for j, c in enumerate(chans):
-        a_t, a_d, a_h = axes[3 * j:3 * j + 3]
-        a_t.plot(cal.t, r[:, j], ".", markersize=1.0, color="C0", rasterized=True)
-        a_d.plot(cal.d, r[:, j], ".", markersize=1.0, color="C0", rasterized=True)
-        a_d.set_xscale("log")
-        finite = r[:, j][np.isfinite(r[:, j])]
-        a_h.hist(finite, bins=40, density=True, color="C0", alpha=0.6)
-        x = np.linspace(-4, 4, 200)
-        a_h.plot(x, np.exp(-0.5 * x * x) / math.sqrt(2 * math.pi), color="k", linewidth=0.8, label="N(0, 1)")
-        for axis in (a_t, a_d):
-            axis.axhline(0, color="k", linewidth=0.6)
-            axis.set_ylabel(f"{_label(c)} residual ($\\sigma$)")
-        a_h.set_xlabel(f"{_label(c)} residual ($\\sigma$)")
-        gain = f"gain {cal.gain[j]:.6g} ± {cal.gain_se[j]:.2g}" if "gain" in cal.fitted else ""
-        off = f"offset {cal.offset[j]:.4g} ± {cal.offset_se[j]:.2g} A"
-        a_t.set_title(f"{c}: {gain}{', ' if gain else ''}{off}", fontsize=6)
-        a_h.legend(fontsize=5.5)
-    axes[-3].set_xlabel("time $t$ (s)")
-    axes[-2].set_xlabel("distance $d$ (m)")
-    fig.suptitle(f"calibration of {cal.sensor} ({', '.join(cal.fitted)}): reduced χ² {cal.reduced_chi2:.3g}",
-                 fontsize=7)
     return fig
