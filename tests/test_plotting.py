@@ -156,13 +156,15 @@ def test_save_refuses_an_unknown_format(tmp_path, sims):
 
 # --------------------------------------------------------------- ax=
 def test_figures_draw_into_the_callers_axes(observations):
-    fig = plotting.new_figure(4.0, 4.0)
-    mine = fig.subplots(2, 1)
+    fig = plotting.new_figure(4.0, 5.0)
+    assert plotting.estimates_panels(observations["diagonal"]) == 4  # d, alpha and their 2 sigma
+    mine = fig.subplots(4, 1)
     out = plotting.estimates_figure(observations["diagonal"], ax=mine)
-    assert out is fig and len(fig.axes) == 2
+    assert out is fig and len(fig.axes) == 4
     assert mine[0].get_ylabel() == "wall distance $d$ (m)" and len(mine[1].get_lines()) > 4
-    with pytest.raises(ValueError, match="ax must be 2 matplotlib Axes, got 1"):
-        plotting.estimates_figure(observations["diagonal"], ax=[mine[0]])
+    assert mine[2].get_yscale() == "log"
+    with pytest.raises(ValueError, match="ax must be 4 matplotlib Axes, got 2"):
+        plotting.estimates_figure(observations["diagonal"], ax=mine[:2])
 
 
 # --------------------------------------------------------------- paths (simulate)
@@ -218,9 +220,9 @@ def test_estimates_have_two_sigma_bands_from_detection(observations):
     obs = observations["perpendicular"]
     tr = obs.simulation.trajectory
     fig = plotting.estimates_figure(obs)
-    ax_d, ax_a = fig.axes
+    ax_d, ax_a, ax_sd, ax_sa = fig.axes
     assert ax_d.get_ylabel() == "wall distance $d$ (m)" and ax_a.get_ylabel() == r"angle $\alpha$ (rad)"
-    assert ax_a.get_xlabel() == "time $t$ (s)"
+    assert ax_sa.get_xlabel() == "time $t$ (s)"
     series = [(run, i) for run in obs.runs.values() for i in range(len(run.spec.initial_estimates))]
     for ax, col in ((ax_d, 0), (ax_a, 1)):
         bands = [c for c in ax.collections if isinstance(c, PolyCollection)]
@@ -235,10 +237,19 @@ def test_estimates_have_two_sigma_bands_from_detection(observations):
             assert vertices[:, 0].min() == pytest.approx(tr.t[start])  # nothing before detection
             assert vertices[:, 1].max() == pytest.approx(np.max(x + 2 * sd), rel=1e-9)
             assert vertices[:, 1].min() == pytest.approx(np.min(x - 2 * sd), rel=1e-9)
-    # O_fk,1 from alpha_hat = 0 never learns alpha (rank 1): its band stays about +-2 rad and is shown whole.
-    assert ax_a.get_ylim()[1] > 1.9 and ax_a.get_ylim()[0] < -1.9
+    # O_fk,1 from alpha_hat = 0 never learns alpha (rank 1): its band stays about +-2 rad. It is clipped to
+    # the lines' range (it would flatten them) and its width drawn, with every other, in the log panels below.
+    assert ax_a.get_ylim()[1] < 1.0
+    for ax, col in ((ax_sd, 0), (ax_sa, 1)):
+        assert ax.get_yscale() == "log"
+        for line, (run, i) in zip([ln for ln in ax.get_lines() if len(ln.get_xdata()) > 2], series):
+            live = run.result.active[:, i]
+            np.testing.assert_allclose(line.get_ydata()[live], 2 * np.sqrt(run.result.P[live, i, col, col]))
+            assert np.isnan(line.get_ydata()[~live]).all()
+    assert max(ln.get_ydata()[-1] for ln in ax_sa.get_lines() if len(ln.get_xdata()) > 2) == pytest.approx(2.0, 1e-3)
     labels = [t.get_text() for t in fig.legends[0].get_texts()]
-    assert labels[0] == "truth" and labels[-1] == r"$\pm 2\sigma$ of each estimate, from detection"
+    assert labels[0] == "truth"
+    assert labels[-1] == r"$\pm 2\sigma$ of each estimate, from detection (widths below, log scale)"
     P = obs.runs["Ofk1"].result.P[-1, 0]
     assert 2 * math.sqrt(P[1, 1]) == pytest.approx(2.0, rel=1e-3)  # P_aa never leaves the prior's 1 rad^2
     two_sigma_d = 2 * math.sqrt(P[0, 0])

@@ -34,7 +34,7 @@ importable from here.
 from __future__ import annotations
 
 from .calibration import calibration_figure
-from .estimates import estimates_figure
+from .estimates import distance_scales, estimates_figure, estimates_panels
 from .montecarlo import anees_figure, rmse_figure
 from .observability import (
     MAX_PAIR_PANELS,
@@ -64,7 +64,8 @@ from .trajectory import WALL_HALF_LENGTH, draw_path, final_walls, final_walls_fi
 
 __all__ = [
     "COLUMN_WIDTH", "FIGURE_FORMATS", "PAGE_WIDTH", "STYLE", "along_figure", "anees_figure", "calibration_figure",
-    "check_figure_format", "draw_path", "error_map_figure", "estimates_figure", "indistinguishable_cases",
+    "check_figure_format", "distance_scales", "draw_path", "error_map_figure", "estimates_figure", "estimates_panels",
+    "indistinguishable_cases",
     "indistinguishable_figure", "new_figure", "observability_figure", "path_figure", "paths_figure", "rmse_figure",
     "save", "style_context",
 ]

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .style import COLUMN_WIDTH, PAGE_WIDTH, _axes_for, _label, _styled, new_figure
+from .style import COLUMN_WIDTH, PAGE_WIDTH, _axes_for, _label, _styled, _wrap, new_figure, plain_number
 
 __all__ = ["along_figure", "error_map_figure"]
 
@@ -20,8 +20,9 @@ def _symmetric_norm(values: np.ndarray, cap: float, log: bool = False):
     span = float(np.max(np.abs(finite))) if finite.size else 1.0
     span = min(max(span, 1e-12), cap)
     if log and span > 10.0:
-        # Errors in noise sigmas span decades: linear within +-1 sigma, logarithmic beyond.
-        return SymLogNorm(linthresh=1.0, linscale=0.5, vmin=-span, vmax=span, base=10)
+        # Errors in noise sigmas span decades: linear within +-1 sigma, logarithmic beyond; the linear
+        # part as long as a decade, so that the labels -1, 0 and 1 stand apart.
+        return SymLogNorm(linthresh=1.0, linscale=1.0, vmin=-span, vmax=span, base=10)
     return TwoSlopeNorm(vcenter=0.0, vmin=-span, vmax=span)
 
 
@@ -38,6 +39,8 @@ def error_map_figure(emap, ax=None):
     -------
     matplotlib.figure.Figure
     """
+    from matplotlib.ticker import FuncFormatter
+
     chans = emap.channels
     n = len(chans)
 
@@ -64,6 +67,8 @@ def error_map_figure(emap, ax=None):
                                   colors="k", linewidths=0.5)
                 axis.clabel(cs, fmt=lambda x, u=unit: f"{x:g}{'%' if u == '%' else 'σ'}", fontsize=5)
             bar = fig.colorbar(mesh, ax=axis, pad=0.02)
+            if unit != "%":
+                bar.ax.yaxis.set_major_formatter(FuncFormatter(plain_number))
             bar.set_label(("wall part, relative error (%)" if unit == "%" else "error (noise σ)"), fontsize=6)
             axis.set_xscale("log")
             axis.set_ylim(alpha_deg.min(), alpha_deg.max())
@@ -79,8 +84,9 @@ def error_map_figure(emap, ax=None):
             bottom.annotate(f"free value: {(fm - fr) / sigma:+.3g} σ (σ = {sigma:.2g} A)", (0.02, 0.02),
                             xycoords="axes fraction", fontsize=5.5, va="bottom")
     stated = ", ".join(f"{c} {v:.2g} A" for c, v in emap.reference_error.items())
-    fig.suptitle(f"{emap.model} against {emap.reference}: wall part (top) and whole channel (bottom); blank: "
-                 f"outside a model's domain" + (f"\nreference's stated error: {stated}" if stated else ""), fontsize=7)
+    title = (f"{emap.model} against {emap.reference}: wall part (top) and whole channel (bottom); blank: "
+             f"outside a model's domain" + (f"\nreference's stated error: {stated}" if stated else ""))
+    fig.suptitle(_wrap(title, fig.get_figwidth(), 7), fontsize=7)
     return fig
 
 
@@ -91,6 +97,8 @@ def along_figure(errors, ax=None):
     Solid: the whole channel; dashed: its wall part (the difference of the
     free values removed), what a perfectly calibrated ``I_0`` leaves.
     """
+    from matplotlib.ticker import FuncFormatter
+
     chans = errors.channels
 
     def make():
@@ -102,9 +110,11 @@ def along_figure(errors, ax=None):
         axis.plot(errors.t, errors.sigmas[:, j], color="C0", linewidth=1.0, label="channel")
         axis.plot(errors.t, errors.wall_sigmas[:, j], color="C1", linewidth=1.0, linestyle="--", label="wall part")
         axis.axhspan(-1, 1, color="0.85", zorder=0, label=r"$\pm 1\sigma$ (noise)")
-        axis.set_ylabel(f"{_label(c)} error ($\\sigma$)")
+        axis.set_ylabel(f"{c} error ($\\sigma$)")  # the column name alone: a panel is short
         axis.set_yscale("symlog", linthresh=1.0)
-    axes[0].set_title(f"{errors.scenario}: {errors.model} against {errors.reference}", fontsize=7)
+        axis.yaxis.set_major_formatter(FuncFormatter(plain_number))
+    title = f"{errors.scenario}: {errors.model} against {errors.reference}"
+    axes[0].set_title(_wrap(title, fig.get_figwidth() - 0.6, 7), fontsize=7)
     axes[0].legend(fontsize=5.5, loc="best")
     axes[-1].set_xlabel("time $t$ (s)")
     return fig

@@ -216,9 +216,24 @@ def _significant(value: float, digits: int = 2) -> str:
     return f"{rounded:g}" if 1e-4 <= abs(rounded) < 1e5 or rounded == 0 else f"{rounded:.{digits - 1}e}"
 
 
-#: How figures name each channel.
-CHANNEL_LABELS = {"I": r"$I$", "dI_front": r"$I_{f,r} - I_{f,l}$", "dI_rear": r"$I_{r,r} - I_{r,l}$"}
+#: The math rendering of each channel, beside its CSV column name in labels.
+CHANNEL_MATH = {"dI_front": r"$I_{f,r} - I_{f,l}$", "dI_rear": r"$I_{r,r} - I_{r,l}$"}
 
 
 def _label(channel: str) -> str:
-    return CHANNEL_LABELS.get(channel, channel)
+    """A channel as figures name it: its CSV column name, its math rendering in parentheses where it has one."""
+    math_text = CHANNEL_MATH.get(channel)
+    return f"{channel} ({math_text})" if math_text else channel
+
+
+def _wrap(text: str, width_inches: float, fontsize: float) -> str:
+    """``text`` wrapped to lines that fit ``width_inches`` at ``fontsize`` points (about 0.55 em a character)."""
+    import textwrap
+
+    chars = max(int(width_inches * 72.0 / (0.55 * fontsize)), 20)
+    return "\n".join(textwrap.fill(line, chars) for line in text.split("\n"))
+
+
+def plain_number(value: float, _position=None) -> str:
+    """A tick label as a plain number (``-1``, ``1000``): symmetric log axes would write ``-10^0``."""
+    return f"{value:g}".replace("-", "\u2212")
