@@ -119,6 +119,18 @@ def test_an_observer_off_the_scale_gets_its_own_panel(aquarium):
     assert "off the scale" in far.get_title()
 
 
+def test_distance_scales_put_a_run_off_the_scale_apart():
+    near, far = np.linspace(1.0, 2.5, 20), np.linspace(43.0, 48.0, 20)
+    truth = np.linspace(0.9, 3.5, 20)
+    assert plotting.distance_scales(truth, {"A": [near], "B": [far, far + 1]}) == [["A"], ["B"]]
+    assert plotting.distance_scales(truth, {"A": [near], "B": [near + 0.5]}) == [["A", "B"]]
+    # Without a truth, the lowest scale comes first; one never detected (nothing to place) joins the first.
+    assert plotting.distance_scales(None, {"B": [far], "A": [near], "C": [np.zeros(0)]}) == [["A", "C"], ["B"]]
+    assert plotting.distance_scales(None, {"A": [np.zeros(0)]}) == [["A"]]
+    # A truth far out, the observers near: the truth's panel is first, the estimates below it.
+    assert plotting.distance_scales(far, {"A": [near]}) == [[], ["A"]]
+
+
 def test_two_sigma_is_drawn_where_it_can_be_seen(aquarium, observation):
     """The bands are millimetres wide beside metres: 2 sigma gets log panels of its own, per estimate."""
     for result in (aquarium, observation):

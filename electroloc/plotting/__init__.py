@@ -65,11 +65,10 @@ from .trajectory import WALL_HALF_LENGTH, draw_path, final_walls, final_walls_fi
 __all__ = [
     "COLUMN_WIDTH", "FIGURE_FORMATS", "PAGE_WIDTH", "STYLE", "along_figure", "anees_figure", "calibration_figure",
     "check_figure_format", "distance_scales", "draw_path", "error_map_figure", "estimates_figure", "estimates_panels",
-    "indistinguishable_cases",
-    "indistinguishable_figure", "new_figure", "observability_figure", "path_figure", "paths_figure", "rmse_figure",
-    "save", "style_context",
+    "final_walls", "final_walls_figure", "indistinguishable_cases", "indistinguishable_figure", "new_figure",
+    "observability_figure", "path_figure", "paths_figure", "rmse_figure", "save", "style_context",
 ]
 # Also importable from here, as before the split: the constants the figures
-# share, final_walls(_figure), and the helpers sweep figures build on.
+# share and the helpers the sweep figures build on.
 _SHARED = (INIT_STYLES, OBSERVER_MARKERS, THIN_RUNS, MAX_PAIR_PANELS, PAIR_COLOURS, WALL_HALF_LENGTH, _axes_for,
-           _significant, _styled, final_walls, final_walls_figure)
+           _significant, _styled)

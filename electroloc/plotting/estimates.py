@@ -51,10 +51,12 @@ def distance_scales(d_true, d_hats: dict[str, list[np.ndarray]]) -> list[list[st
     list of list of str
         Observer names per panel; the truth belongs to the first.
     """
-    ranges = [(None, np.asarray(d_true, dtype=np.float64))] if d_true is not None else []
-    ranges += [(name, np.concatenate(v)) for name, v in d_hats.items() if sum(len(a) for a in v)]
-    ranges = [(k, float(np.min(v)), float(np.max(v))) for k, v in ranges if np.isfinite(v).any()]
-    ranges.sort(key=lambda r: (r[1], r[2]))
+    values: list[tuple[str | None, np.ndarray]] = []
+    if d_true is not None:
+        values.append((None, np.asarray(d_true, dtype=np.float64)))
+    values += [(name, np.concatenate(v)) for name, v in d_hats.items() if sum(len(a) for a in v)]
+    ranges = sorted(((k, float(np.nanmin(v)), float(np.nanmax(v))) for k, v in values if np.isfinite(v).any()),
+                    key=lambda r: (r[1], r[2]))
     groups: list[tuple[list, float, float]] = []
     for key, lo, hi in ranges:
         if groups:
@@ -64,12 +66,14 @@ def distance_scales(d_true, d_hats: dict[str, list[np.ndarray]]) -> list[list[st
                 groups[-1] = (keys + [key], min(glo, lo), max(ghi, hi))
                 continue
         groups.append(([key], lo, hi))
+    if not groups:  # nothing finite to place: one panel, for whatever is drawn
+        return [list(d_hats)]
     panels = [[k for k in keys if k is not None] for keys, _, _ in groups]
     first = next((n for n, (keys, _, _) in enumerate(groups) if None in keys), 0)
     panels.insert(0, panels.pop(first))
     seen = {k for p in panels for k in p}
     panels[0] += [name for name in d_hats if name not in seen]  # never drawn anywhere else: never detected
-    return panels if panels else [[]]
+    return panels
 
 
 def _series_of(observation):
