@@ -1,4 +1,4 @@
-"""Figures of the physics: a model's error map against a reference, errors along a run, calibration residuals.
+"""Figures of the physics: a model's error map against a reference, and errors along a run.
 
 Same conventions as the rest of :mod:`electroloc.plotting`: a Figure on its
 own canvas, the house style in a local context, ``ax=`` accepted.
@@ -6,19 +6,11 @@ own canvas, the house style in a local context, ``ax=`` accepted.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
-from . import COLUMN_WIDTH, PAGE_WIDTH, _axes_for, _styled, new_figure
+from .style import COLUMN_WIDTH, PAGE_WIDTH, _axes_for, _label, _styled, _wrap, new_figure, plain_number
 
-__all__ = ["along_figure", "calibration_figure", "error_map_figure"]
-
-CHANNEL_LABELS = {"I": r"$I$", "dI_front": r"$I_{f,r} - I_{f,l}$", "dI_rear": r"$I_{r,r} - I_{r,l}$"}
-
-
-def _label(channel: str) -> str:
-    return CHANNEL_LABELS.get(channel, channel)
+__all__ = ["along_figure", "error_map_figure"]
 
 
 def _symmetric_norm(values: np.ndarray, cap: float, log: bool = False):
@@ -28,8 +20,9 @@ def _symmetric_norm(values: np.ndarray, cap: float, log: bool = False):
     span = float(np.max(np.abs(finite))) if finite.size else 1.0
     span = min(max(span, 1e-12), cap)
     if log and span > 10.0:
-        # Errors in noise sigmas span decades: linear within +-1 sigma, logarithmic beyond.
-        return SymLogNorm(linthresh=1.0, linscale=0.5, vmin=-span, vmax=span, base=10)
+        # Errors in noise sigmas span decades: linear within +-1 sigma, logarithmic beyond; the linear
+        # part as long as a decade, so that the labels -1, 0 and 1 stand apart.
+        return SymLogNorm(linthresh=1.0, linscale=1.0, vmin=-span, vmax=span, base=10)
     return TwoSlopeNorm(vcenter=0.0, vmin=-span, vmax=span)
 
 
@@ -46,6 +39,8 @@ def error_map_figure(emap, ax=None):
     -------
     matplotlib.figure.Figure
     """
+    from matplotlib.ticker import FuncFormatter
+
     chans = emap.channels
     n = len(chans)
 
@@ -72,6 +67,8 @@ def error_map_figure(emap, ax=None):
                                   colors="k", linewidths=0.5)
                 axis.clabel(cs, fmt=lambda x, u=unit: f"{x:g}{'%' if u == '%' else 'σ'}", fontsize=5)
             bar = fig.colorbar(mesh, ax=axis, pad=0.02)
+            if unit != "%":
+                bar.ax.yaxis.set_major_formatter(FuncFormatter(plain_number))
             bar.set_label(("wall part, relative error (%)" if unit == "%" else "error (noise σ)"), fontsize=6)
             axis.set_xscale("log")
             axis.set_ylim(alpha_deg.min(), alpha_deg.max())
@@ -87,8 +84,9 @@ def error_map_figure(emap, ax=None):
             bottom.annotate(f"free value: {(fm - fr) / sigma:+.3g} σ (σ = {sigma:.2g} A)", (0.02, 0.02),
                             xycoords="axes fraction", fontsize=5.5, va="bottom")
     stated = ", ".join(f"{c} {v:.2g} A" for c, v in emap.reference_error.items())
-    fig.suptitle(f"{emap.model} against {emap.reference}: wall part (top) and whole channel (bottom); blank: "
-                 f"outside a model's domain" + (f"\nreference's stated error: {stated}" if stated else ""), fontsize=7)
+    title = (f"{emap.model} against {emap.reference}: wall part (top) and whole channel (bottom); blank: "
+             f"outside a model's domain" + (f"\nreference's stated error: {stated}" if stated else ""))
+    fig.suptitle(_wrap(title, fig.get_figwidth(), 7), fontsize=7)
     return fig
 
 
@@ -99,6 +97,8 @@ def along_figure(errors, ax=None):
     Solid: the whole channel; dashed: its wall part (the difference of the
     free values removed), what a perfectly calibrated ``I_0`` leaves.
     """
+    from matplotlib.ticker import FuncFormatter
+
     chans = errors.channels
 
     def make():
@@ -110,44 +110,11 @@ def along_figure(errors, ax=None):
         axis.plot(errors.t, errors.sigmas[:, j], color="C0", linewidth=1.0, label="channel")
         axis.plot(errors.t, errors.wall_sigmas[:, j], color="C1", linewidth=1.0, linestyle="--", label="wall part")
         axis.axhspan(-1, 1, color="0.85", zorder=0, label=r"$\pm 1\sigma$ (noise)")
-        axis.set_ylabel(f"{_label(c)} error ($\\sigma$)")
+        axis.set_ylabel(f"{c} error ($\\sigma$)")  # the column name alone: a panel is short
         axis.set_yscale("symlog", linthresh=1.0)
-    axes[0].set_title(f"{errors.scenario}: {errors.model} against {errors.reference}", fontsize=7)
+        axis.yaxis.set_major_formatter(FuncFormatter(plain_number))
+    title = f"{errors.scenario}: {errors.model} against {errors.reference}"
+    axes[0].set_title(_wrap(title, fig.get_figwidth() - 0.6, 7), fontsize=7)
     axes[0].legend(fontsize=5.5, loc="best")
     axes[-1].set_xlabel("time $t$ (s)")
-    return fig
-
-
-@_styled
-def calibration_figure(cal, ax=None):
-    """Calibration residuals in noise standard deviations: against time, against the distance, and their histogram."""
-    chans = cal.channels
-
-    def make():
-        fig = new_figure(PAGE_WIDTH, 1.0 + 1.2 * len(chans))
-        return fig, list(fig.subplots(len(chans), 3, squeeze=False).ravel())
-
-    fig, axes = _axes_for(ax, 3 * len(chans), make)
-    r = cal.residuals
-    for j, c in enumerate(chans):
-        a_t, a_d, a_h = axes[3 * j:3 * j + 3]
-        a_t.plot(cal.t, r[:, j], ".", markersize=1.0, color="C0", rasterized=True)
-        a_d.plot(cal.d, r[:, j], ".", markersize=1.0, color="C0", rasterized=True)
-        a_d.set_xscale("log")
-        finite = r[:, j][np.isfinite(r[:, j])]
-        a_h.hist(finite, bins=40, density=True, color="C0", alpha=0.6)
-        x = np.linspace(-4, 4, 200)
-        a_h.plot(x, np.exp(-0.5 * x * x) / math.sqrt(2 * math.pi), color="k", linewidth=0.8, label="N(0, 1)")
-        for axis in (a_t, a_d):
-            axis.axhline(0, color="k", linewidth=0.6)
-            axis.set_ylabel(f"{_label(c)} residual ($\\sigma$)")
-        a_h.set_xlabel(f"{_label(c)} residual ($\\sigma$)")
-        gain = f"gain {cal.gain[j]:.6g} ± {cal.gain_se[j]:.2g}" if "gain" in cal.fitted else ""
-        off = f"offset {cal.offset[j]:.4g} ± {cal.offset_se[j]:.2g} A"
-        a_t.set_title(f"{c}: {gain}{', ' if gain else ''}{off}", fontsize=6)
-        a_h.legend(fontsize=5.5)
-    axes[-3].set_xlabel("time $t$ (s)")
-    axes[-2].set_xlabel("distance $d$ (m)")
-    fig.suptitle(f"calibration of {cal.sensor} ({', '.join(cal.fitted)}): reduced χ² {cal.reduced_chi2:.3g}",
-                 fontsize=7)
     return fig
