@@ -66,9 +66,21 @@ _HEADER = struct.Struct("<Q")
 # What a worker runs. Before the import, sys.path is already clean (-P): the
 # import itself is the first thing that could read a planted file, and it
 # cannot. A failure is reported on the result stream, in words, before exit.
+# The worker imports the caller's own electroloc package by its location (the caller runs that code
+# already), without putting the folder that holds it on sys.path: with `python -m pytest` in a clone,
+# that folder is the working folder, whose other files must stay out of the workers' reach.
 _BOOT = f"""\
 import sys
 try:
+    import importlib.util, os
+    origin = sys.argv[2]
+    init = os.path.join(origin, "__init__.py")
+    if not os.path.isfile(init):
+        raise ImportError("the caller's electroloc package is not at " + origin)
+    spec = importlib.util.spec_from_file_location("electroloc", init, submodule_search_locations=[origin])
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["electroloc"] = module
+    spec.loader.exec_module(module)
     from electroloc.workers import _serve
 except BaseException as exc:
     import pickle, struct

@@ -169,17 +169,18 @@ def test_a_task_from_a_module_that_is_not_installed_is_one_error(tmp_path, monke
                               "'only_here' (workers import only installed packages")
 
 
-def test_a_worker_that_would_import_another_electroloc_refuses_to_start(monkeypatch):
-    """A caller that imported electroloc from a folder of its own would get results of another code."""
+def test_a_worker_imports_the_callers_electroloc_and_no_other(monkeypatch):
+    """A worker loads the very package the caller runs, by its location; one it cannot find is one line."""
     import electroloc
     from electroloc import workers
 
+    ((_, where),) = list(run_tasks([(eval, ("__import__('electroloc').__file__",))], 1))
+    assert os.path.realpath(where) == os.path.realpath(electroloc.__file__)
     monkeypatch.setattr(workers, "_origin", lambda: "/elsewhere/electroloc")
     with pytest.raises(WorkerError) as info:
         list(run_tasks([(abs, (-1,))], 1))
-    here = os.path.realpath(os.path.dirname(electroloc.__file__))
-    reason = (f"a worker process imports electroloc from {here}, the caller from /elsewhere/electroloc: install "
-              "electroloc in this Python (workers never import from the working folder)")
+    reason = ("a worker process cannot import electroloc: ImportError: the caller's electroloc package is not at "
+              "/elsewhere/electroloc")
     assert str(info.value) == f"{reason}; or tabulate in this process with ELECTROLOC_WORKERS=1"
     with pytest.raises(WorkerError) as info:
         list(LocalProcesses(1).run(abs, [-1]))
