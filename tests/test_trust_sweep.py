@@ -185,6 +185,24 @@ def test_a_base_outside_the_folder_runs_when_allowed_and_reruns(tmp_path):
     assert (tmp_path / "again" / "sweep.csv").read_bytes() == (out / "sweep.csv").read_bytes()
 
 
+def test_a_base_named_by_an_absolute_path_when_allowed_reruns_from_its_copy(tmp_path):
+    base = _write(tmp_path / "scenarios" / "base.yaml", _base_data())
+    sweep_file = _sweep(tmp_path / "sweeps" / "s.yaml", [{"key": "spacing", "values": [1.0]}], scenario=str(base))
+    out = tmp_path / "out"
+    res = _cli("sweep", sweep_file, "--allow-scenarios", tmp_path / "scenarios", "--out", out)
+    assert res.exit_code == 0, res.output
+    # The re-run replays no --allow-scenarios: it reads the stored copy of the base, not the file at its path,
+    # even once the original changed.
+    data = _base_data()
+    data["spacing"] = 2.0
+    _write(base, data)
+    res = _cli("rerun", out, "--out", tmp_path / "again")
+    assert res.exit_code == 0, res.output
+    assert (tmp_path / "again" / "sweep.csv").read_bytes() == (out / "sweep.csv").read_bytes()
+    record = json.loads((tmp_path / "again" / "run.json").read_text(encoding="utf-8"))
+    assert str(base) in [entry["path"] for entry in record["inputs"]]
+
+
 def test_the_shipped_sweeps_load_with_their_documented_allowance():
     for name in ("diagonal-noise-threshold", "diagonal-spacing-noise"):
         path = ROOT / "scenarios" / "sweeps" / f"{name}.yaml"

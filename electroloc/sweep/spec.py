@@ -337,6 +337,9 @@ def confine_scenario(file: str, written: str, allow: Iterable[str | Path] = ()) 
     except (OSError, RuntimeError, ValueError):
         raise ScenarioError(file, "scenario", f"{shown(written)} cannot be resolved to a file (a loop of links?)") \
             from None
+    copy = _rerun_copy_of(str(resolved))
+    if copy is not None:  # a re-run reads the stored copy of a recorded base, never the file at that path
+        return copy
     if not any(resolved.is_relative_to(root) for root in roots) and str(resolved) not in _rerun_copies():
         raise ScenarioError(file, "scenario", f"{shown(written)} is outside the sweep file's folder ({folder}), "
                                               "links followed; a sweep reads its base scenario only from its own "
@@ -376,6 +379,25 @@ def _check_regular(path: str, what: str, sweep_file: str) -> None:
         raise refuse(f"is {file_kind(info.st_mode)}, not a regular file; the {what} must be a regular file")
     if info.st_size > MAX_BYTES:
         raise refuse(f"the {what} is {info.st_size / 2**20:.1f} MiB, larger than {MAX_BYTES // 2**20} MiB")
+
+
+def _rerun_copy_of(original: str) -> str | None:
+    """The copy the active ``electroloc rerun`` wrote of the recorded input ``original`` (None if none, or no re-run).
+
+    A base scenario the sweep file names by an absolute path (allowed with
+    ``--allow-scenarios`` when it was recorded) resolves to the original,
+    not to its copy: the re-run reads the copy instead, which it may, as it
+    replays no ``--allow-scenarios``.
+    """
+    from .. import provenance
+
+    plan = provenance._RERUN.get()
+    if plan is None:
+        return None
+    for copy, recorded in (getattr(plan, "aliases", None) or {}).items():
+        if recorded == original:
+            return copy
+    return None
 
 
 def _rerun_copies() -> set[str]:
