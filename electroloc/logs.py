@@ -333,6 +333,7 @@ def read_log(path: str | Path, sensor: str | None = None, channels: Sequence[str
         _check_header_format(data, start, skip, file, fmt)
         if fmt.units_row:
             units_cells = _units_row(data, start, skip, file, delimiter)
+        _check_first_row(data, start, skip, file, fmt)
         import pandas as pd
 
         buffer = io.BytesIO(data)
@@ -491,6 +492,50 @@ def _check_header_format(data: bytes, start: int, skip: int, file: str, fmt: Log
                 raise ScenarioError(file, at, f"the header line has no {_DELIMITER_NAMES[fmt.delimiter]} but "
                                               f"{_DELIMITER_NAMES[other.decode()]}; "
                                     + mapping_hint(fmt, f"delimiter: {shown_as}"))
+
+
+def _check_first_row(data: bytes, start: int, skip: int, file: str, fmt: LogFormat) -> None:
+    """Refuse a first data row with more fields than the header, before pandas reads it.
+
+    pandas takes the leading fields of such a row (and of every row after
+    it) as the table's index, silently: a delimiter at the end of each line
+    shifts every column one place (``t`` reads ``V``'s values), and a row of
+    a million fields takes an hour to become an index. Counted in linear
+    time on the row's bytes (up to a comment, as pandas reads it); a row
+    holding a quote is left to pandas, which refuses a later row of more
+    fields itself.
+
+    Raises
+    ------
+    ScenarioError
+        Keyed by the row's line, naming both counts (and a trailing delimiter, if that is all the extra is).
+    """
+    header_end = data.find(b"\n", start)
+    if header_end < 0:
+        return
+    mark = fmt.delimiter.encode("utf-8")
+    names = data[start:header_end].rstrip(b"\r").count(mark) + 1
+    comment = fmt.comment.encode("utf-8") if fmt.comment else b""
+    at, number = header_end + 1, skip + 2
+    while at < len(data):
+        end = data.find(b"\n", at)
+        end = len(data) if end < 0 else end
+        line = data[at:end].rstrip(b"\r")
+        if comment and comment in line:
+            line = line[:line.index(comment)]
+        units = fmt.units_row and number == skip + 2
+        if line.strip() and not units:
+            if b'"' in line:
+                return
+            fields = line.count(mark) + 1
+            if fields > names:
+                extra = line.split(mark)[names:] if fields <= 2 * MAX_LOG_COLUMNS else [b"x"]
+                trailing = all(not cell.strip() for cell in extra)
+                hint = (f"; remove the {_DELIMITER_NAMES.get(fmt.delimiter, fmt.delimiter)[:-1]} at the end of each "
+                        "line" if trailing else "; every row must have the header's columns")
+                raise ScenarioError(file, f"line {number}", f"has {fields} fields; the header has {names}{hint}")
+            return
+        at, number = end + 1, number + 1
 
 
 def _units_row(data: bytes, start: int, skip: int, file: str, delimiter: str) -> list[str]:

@@ -112,6 +112,13 @@ BAD = {
                            "line 5, column t: repeats the time before it"),
     "a-row-too-long": ("t,V,psi_dot,I\n0,1,0,0.0033\n0.01,1,0,0.0033,7\n0.02,1,0,0.0033\n",
                        "line 3: has 5 fields; the header has 4"),
+    # pandas took the leading fields of a longer first row as an index, silently: every column shifted.
+    "a-comma-at-each-line-end": ("t,V,psi_dot,I\n" + good_rows(3).replace("\n", ",\n"),
+                                 "line 2: has 5 fields; the header has 4; remove the comma at the end of each line"),
+    "a-first-row-too-long": ("t,V,psi_dot,I\n0,1,0,0.0033,7\n0.01,1,0,0.0033,7\n",
+                             "line 2: has 5 fields; the header has 4; every row must"),
+    "after-comments-and-units": ("# electroloc log v1 sensor=two-spheres\nt,V,psi_dot,I\n\n0,1,0,0.0033,\n",
+                                 "line 4: has 5 fields; the header has 4; remove the comma"),
 }
 
 
@@ -124,7 +131,18 @@ def test_every_problem_in_a_log_is_one_line_with_the_file_line_and_column(tmp_pa
     assert "\n" not in str(info.value)
 
 
-@pytest.mark.parametrize("name", ["repeated-time", "milliamperes", "a-row-too-long", "missing-channel"])
+def test_a_first_row_of_a_million_fields_is_refused_at_once(tmp_path):
+    import time
+
+    path = write(tmp_path / "wide.csv", "t,V,psi_dot,I\n" + ",".join(["0"] * 1_000_000) + "\n" + good_rows(2))
+    began = time.monotonic()
+    with pytest.raises(ScenarioError, match="line 2: has 1000000 fields; the header has 4"):
+        read_log(path, "two-spheres", ("I",), FREE, "I")
+    assert time.monotonic() - began < 5  # pandas made it an index of a million levels: an hour
+
+
+@pytest.mark.parametrize("name", ["repeated-time", "milliamperes", "a-row-too-long", "missing-channel",
+                                  "a-comma-at-each-line-end"])
 def test_estimate_refuses_a_bad_log_with_exit_2_and_writes_nothing(tmp_path, name):
     content, message = BAD[name]
     log = write(tmp_path / "bad.csv", content)
