@@ -685,10 +685,8 @@ def iso_offset(value: datetime.datetime, first: datetime.datetime, at: str, file
     if (value.tzinfo is None) != (first.tzinfo is None):
         raise ScenarioError(file, at, "mixes timestamps with and without a UTC offset; give every one, or none")
 
-    def naive(v: datetime.datetime) -> datetime.datetime:
-        return v.astimezone(datetime.UTC).replace(tzinfo=None) if v.tzinfo is not None else v
-
-    return float((naive(value) - naive(first)) // _MICROSECOND) * 1e-6
+    # Aware minus aware is exact across offsets (astimezone overflows at year 1 and 9999).
+    return float((value - first) // _MICROSECOND) * 1e-6
 
 
 def iso_seconds(cells: np.ndarray, at: Callable[[int], str], file: str, missing: Sequence[str] = ()) -> np.ndarray:

@@ -195,3 +195,16 @@ def test_numbers_are_read_correctly_rounded():
     assert np.isnan(got[7])  # Arabic-Indic digits: float() reads them, a log must not hold them
     many = np.array([repr(float(v)) for v in np.random.default_rng(1).lognormal(-6, 3, 10_000)], dtype=object)
     np.testing.assert_array_equal(parse_floats(many), [float(c) for c in many])
+
+
+@pytest.mark.parametrize("stamps", [
+    ["0001-01-01T00:00:00+01:00", "0001-01-01T00:00:00.010+01:00", "0001-01-01T00:00:00.020+01:00"],
+    ["9999-12-31T23:59:59.970-01:00", "9999-12-31T23:59:59.980-01:00", "9999-12-31T23:59:59.990-01:00"],
+    # one clock change in the middle: the offsets, not the wall-clock times, say how far apart they are
+    ["2024-03-31T01:59:59.990+01:00", "2024-03-31T03:00:00.000+02:00", "2024-03-31T03:00:00.010+02:00"],
+])
+def test_iso_timestamps_at_the_ends_of_the_calendar_read_as_seconds(tmp_path, stamps):
+    config = electroloc.load_config(write(tmp_path / "cfg.yaml", CONFIG + "log: {units: {t: iso8601}}\n"))
+    path = write(tmp_path / "iso.csv", "t,V,psi_dot,I\n" + "".join(f"{s},1,0,{FREE:.6g}\n" for s in stamps))
+    log = read_log(path, config=config)  # converting to UTC overflowed at year 1 and 9999: a traceback
+    np.testing.assert_allclose(log.t, [0.0, 0.01, 0.02], rtol=0, atol=1e-12)
