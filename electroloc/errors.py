@@ -44,6 +44,26 @@ def shown(value: Any, limit: int = MAX_SHOWN) -> str:
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
+def exception_text(exc: BaseException, limit: int = 200) -> str:
+    """``Type: message`` of a third party's exception as one bounded line of printable text.
+
+    A plugin's exception is not trusted either: its ``__str__`` may raise
+    (the message would be a traceback), hold several lines or terminal
+    escapes, or be huge. Only its first line is kept, control characters
+    become spaces, and at most ``limit`` characters are shown.
+    """
+    name = type(exc).__name__
+    try:
+        text = str(exc)
+    except BaseException:  # noqa: BLE001 - an exception whose message cannot even be built
+        return f"{name} (its message cannot be shown)"[:limit]
+    if not isinstance(text, str):  # pragma: no cover - str() always gives a str
+        return name[:limit]
+    first = text[: limit * 4].splitlines()[0] if text.strip() else ""
+    first = " ".join("".join(c if c.isprintable() else " " for c in first).split())
+    return (f"{name}: {first}" if first else name)[:limit]
+
+
 class ElectrolocError(Exception):
     """Base class of every error electroloc raises on purpose."""
 

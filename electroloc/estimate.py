@@ -22,7 +22,7 @@ from typing import Any
 import numpy as np
 
 from . import metrics
-from .errors import ElectrolocError, PluginError, ScenarioError
+from .errors import ElectrolocError, PluginError, ScenarioError, exception_text
 from .logs import Log
 from .motion import StepInputs, wrap_angle
 from .observers.base import FilterProblem, FilterResult, run_filter
@@ -203,9 +203,8 @@ def observer_filter(spec: ObserverSpec, sensor, dt: Any, steps: StepInputs):
     except (KeyboardInterrupt, ElectrolocError):
         raise
     except BaseException as exc:  # noqa: BLE001 - a plugin's failure is one line naming it, never a traceback
-        reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:200] if str(exc) else type(exc).__name__
         raise PluginError(f"filter plugin '{spec.filter}' ({info.distribution} {info.version}) failed in "
-                          f"__init__(): {reason}") from exc
+                          f"__init__(): {exception_text(exc)}") from exc
     filt.plugin = f"filter plugin '{spec.filter}' ({info.distribution} {info.version})"
     return filt
 

@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING, Any
 
-from .errors import ElectrolocError, PluginError
+from .errors import ElectrolocError, PluginError, exception_text
 
 if TYPE_CHECKING:  # pragma: no cover
     from importlib import metadata
@@ -155,7 +155,8 @@ def _load_guarded(ep: metadata.EntryPoint) -> Any:
     except Exception:
         raise
     except BaseException as exc:  # noqa: BLE001 - SystemExit, GeneratorExit: a plugin must not end the host
-        raise RuntimeError(f"{type(exc).__name__} raised at import ({exc})") from None
+        message = exception_text(exc).partition(": ")[2]
+        raise RuntimeError(f"{type(exc).__name__} raised at import ({message})") from None
 
 
 class _Failed(Exception):
@@ -165,7 +166,7 @@ class _Failed(Exception):
 def _reason(exc: BaseException) -> str:
     if isinstance(exc, _Failed):
         return str(exc)
-    return f"{type(exc).__name__}: {exc}".splitlines()[0][:300] if str(exc) else type(exc).__name__
+    return exception_text(exc, 300)
 
 
 def discover(group: str) -> dict[str, PluginInfo]:

@@ -295,6 +295,34 @@ def test_a_filter_plugin_that_raises_is_one_line_naming_it_never_divergence(filt
         assert not out.exists()
 
 
+def test_a_filter_exception_whose_message_cannot_be_built_or_shown_is_one_clean_line(tmp_path):
+    source = FILTERS + '''
+
+class Unprintable(Exception):
+    def __str__(self):
+        raise ValueError("no message")
+
+
+class NoStr(EKF):
+    def update(self, state, y):
+        raise Unprintable()
+
+
+class Escapes(EKF):
+    def update(self, state, y):
+        raise RuntimeError("\\x1b[2J\\x1b[31mred" + "x" * 10_000 + "\\nsecond line")
+'''
+    site = write_distribution(tmp_path / "site", "electroloc-test-texts", {"t_texts": source},
+                              observers={"nostr": "t_texts:NoStr", "escapes": "t_texts:Escapes"})
+    for name, shown_as in (("nostr", "Unprintable (its message cannot be shown)"),
+                           ("escapes", "RuntimeError: [2J [31mred")):
+        res = cli(tmp_path, site, "observe", scenario(tmp_path, filter_name=name, name=f"{name}.yaml"), "--out",
+                  tmp_path / f"out-{name}")
+        line = one_error_line(res, f"filter plugin '{name}'", f"failed in update(): {shown_as}")
+        assert line.isprintable() and len(line) < 400 and "second line" not in res.stderr
+        assert not (tmp_path / f"out-{name}").exists()
+
+
 def test_an_arithmetic_error_in_a_filter_is_divergence(filters, tmp_path):
     out = tmp_path / "o"
     res = CliRunner().invoke(main, ["observe", str(scenario(tmp_path, filter_name="divides")), "--no-figures",

@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import ElectrolocError, PluginError
+from ..errors import ElectrolocError, PluginError, exception_text
 from ..motion import TWO_PI, StepInputs, rk4_increment, wrap_angle  # noqa: F401  (wrap_angle re-exported)
 from ..sensor import BoundSensor
 
@@ -423,14 +423,14 @@ def _arithmetic(exc: BaseException) -> bool:
     """``exc`` is a divergence: one of :data:`DIVERGENCE`, or ``math``'s domain error (``math.sqrt(-1)``)."""
     if isinstance(exc, DIVERGENCE):
         return True
-    return isinstance(exc, ValueError) and not isinstance(exc, ElectrolocError) and "math domain error" in str(exc)
+    return (isinstance(exc, ValueError) and not isinstance(exc, ElectrolocError)
+            and "math domain error" in exception_text(exc))
 
 
 def _failed(filt: BatchFilter, what: str, exc: BaseException) -> PluginError:
     """A filter's own failure (not arithmetic) in one line naming it and the exception."""
     who = filt.plugin or f"filter {type(filt).__name__}"
-    reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:200] if str(exc) else type(exc).__name__
-    return PluginError(f"{who} failed in {what}: {reason}")
+    return PluginError(f"{who} failed in {what}: {exception_text(exc)}")
 
 
 #: A detection sample later than any real one: "not detected (yet)".

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from ..errors import ElectrolocError, ParameterError, ScenarioError, shown
+from ..errors import ElectrolocError, ParameterError, ScenarioError, exception_text, shown
 from ..sensor import PHYSICAL, Response, check_params
 from .model import (
     Convergence,
@@ -878,12 +878,12 @@ def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odo
         try:
             options = check(dict(options))
         except (TypeError, ValueError, OverflowError) as exc:
-            raise r.error("options", str(exc)[:300]) from None
+            raise r.error("options", exception_text(exc, 300).partition(": ")[2] or type(exc).__name__) from None
         except (KeyboardInterrupt, ElectrolocError):
             raise
         except BaseException as exc:  # noqa: BLE001 - the plugin's own failure: one line naming it
             raise r.error("filter", f"filter plugin '{filter_name}' failed in check_options(): "
-                                    f"{type(exc).__name__}: {exc}".splitlines()[0][:300]) from None
+                                    f"{exception_text(exc, 300)}") from None
     noise_in = r.raw("input_noise", None) if r.has("input_noise") else None
     if noise_in is None:
         input_noise = (odometry.V_sigma, odometry.psi_dot_sigma)

@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
-from ..errors import ElectrolocError, PluginError, shown
+from ..errors import ElectrolocError, PluginError, exception_text, shown
 from . import compiled as _cache
 from .base import BoundSensor, SensorModel
 from .parameters import PHYSICAL_KEYS
@@ -57,7 +57,7 @@ def guarded(model: SensorModel, what: str, fn: Callable, *args: Any) -> Any:
     except ElectrolocError:  # the plugin speaks electroloc's language already (e.g. a ParameterError)
         raise
     except BaseException as exc:  # noqa: BLE001 - isolation of third-party code is the point
-        reason = f"{type(exc).__name__}: {exc}".splitlines()[0][:200]
+        reason = exception_text(exc)
         raise PluginError(f"sensor plugin '{model.name}' ({model.distribution}) failed in {what}: {reason}") from None
 
 
