@@ -1074,6 +1074,13 @@ def rerun(ctx: click.Context, folder: Path, out: Path, force: bool) -> None:
     if command is None or plan.command == ctx.info_name:
         raise ElectrolocError(f"{folder}: run.json records the command '{plan.command}', "
                               "which this electroloc cannot re-run")
+    file_options = {p.name for p in command.params
+                    if isinstance(p.type, click.Path) and p.name not in ("out", "allow_scenarios")}
+    for i, stored in enumerate(plan.stored):
+        if stored.param is not None and stored.param not in file_options:
+            raise ElectrolocError(f"{record}: inputs[{i}].param: {shown(stored.param)} is not an option of "
+                                  f"'electroloc {plan.command}' that names an input file; a re-run replaces only "
+                                  "those with stored copies")
     filled = plan.slots()
     if plan.command == "sweep":
         # The folders a sweep was allowed to read its base scenario from are not replayed: a re-run

@@ -216,6 +216,38 @@ def test_a_path_option_without_a_stored_copy_is_refused(tmp_path, kept):
     assert _files(tmp_path) == before
 
 
+@pytest.mark.parametrize("command, param, slot", [
+    ("sweep", "allow_scenarios", ["/somewhere"]),  # a folder option the re-run empties: an IndexError traceback
+    ("simulate", "figure_format", "png"),  # not a file option at all
+    ("simulate", "out", "x"),
+])
+def test_a_stored_input_in_the_place_of_an_option_that_is_not_an_input_file_is_refused(tmp_path, kept, command,
+                                                                                      param, slot):
+    sweep_file = tmp_path / "in" / "s.yaml"
+    scenario = tmp_path / "in" / "base.yaml"
+    other = tmp_path / "in" / "other.yaml"
+    if command == "sweep":
+        params = {"sweep_file": str(sweep_file), "allow_scenarios": [], "out": "x", "force": False, "workers": None,
+                  "scheduler": None, "figure_format": "png"}
+        inputs = [_entry(str(sweep_file), b"name: t\n", role="sweep", param="sweep_file", index=None),
+                  _entry(str(scenario), SCENARIO.encode(), role="scenario", param=None, index=None)]
+    else:
+        params = None
+        inputs = [_entry(str(scenario), SCENARIO.encode())]
+    folder = _record(tmp_path / "rec", inputs, command=command, params=params)
+    record = json.loads((folder / "run.json").read_text(encoding="utf-8"))
+    record["params"][param] = slot
+    record["inputs"].append(_entry(str(other), b"x: 1\n", role="input", param=param,
+                                   index=0 if isinstance(slot, list) else None))
+    (folder / "run.json").write_text(json.dumps(record), encoding="utf-8")
+    res = _run("rerun", folder, "--out", tmp_path / "new")
+    assert res.exit_code == 2, res.output
+    assert res.stderr.strip() == (f"electroloc: error: {folder / 'run.json'}: inputs[{len(inputs)}].param: "
+                                  f"'{param}' is not an option of 'electroloc {command}' that names an input file; "
+                                  "a re-run replaces only those with stored copies")
+    assert _KeptScratch.made == [] and _files(kept) == set() and not (tmp_path / "new").exists()
+
+
 def test_a_refused_option_writes_nothing(tmp_path, kept):
     scenario = tmp_path / "in" / "s.yaml"
     params = {"scenarios": [str(scenario)], "out": "x", "force": False, "figure_format": "tiff-or-so",
