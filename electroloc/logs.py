@@ -501,9 +501,8 @@ def _check_first_row(data: bytes, start: int, skip: int, file: str, fmt: LogForm
     it) as the table's index, silently: a delimiter at the end of each line
     shifts every column one place (``t`` reads ``V``'s values), and a row of
     a million fields takes an hour to become an index. Counted in linear
-    time on the row's bytes (up to a comment, as pandas reads it); a row
-    holding a quote is left to pandas, which refuses a later row of more
-    fields itself.
+    time on the row's bytes (up to a comment, as pandas reads it; a row with
+    quotes split as CSV); pandas refuses a later row of more fields itself.
 
     Raises
     ------
@@ -525,11 +524,23 @@ def _check_first_row(data: bytes, start: int, skip: int, file: str, fmt: LogForm
             line = line[:line.index(comment)]
         units = fmt.units_row and number == skip + 2
         if line.strip() and not units:
-            if b'"' in line:
-                return
-            fields = line.count(mark) + 1
+            if line.count(mark) >= 2 * MAX_LOG_COLUMNS:
+                # never split a row of a billion fields into a billion objects (quoted or not): its count is enough
+                raise ScenarioError(file, f"line {number}", f"has {line.count(mark) + 1} fields; the header has "
+                                                            f"{names}; every row must have the header's columns")
+            if b'"' in line:  # quoted fields: split as a CSV row (one that goes on past the line is pandas' affair)
+                import csv
+
+                try:
+                    cells = [c.encode("utf-8") for c in next(csv.reader(
+                        [line.decode("utf-8")], delimiter=fmt.delimiter, skipinitialspace=True), [])]
+                except (csv.Error, UnicodeDecodeError):
+                    return
+            else:
+                cells = line.split(mark)
+            fields = len(cells)
             if fields > names:
-                extra = line.split(mark)[names:] if fields <= 2 * MAX_LOG_COLUMNS else [b"x"]
+                extra = cells[names:]
                 trailing = all(not cell.strip() for cell in extra)
                 hint = (f"; remove the {_DELIMITER_NAMES.get(fmt.delimiter, fmt.delimiter)[:-1]} at the end of each "
                         "line" if trailing else "; every row must have the header's columns")

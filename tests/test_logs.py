@@ -117,6 +117,8 @@ BAD = {
                                  "line 2: has 5 fields; the header has 4; remove the comma at the end of each line"),
     "a-first-row-too-long": ("t,V,psi_dot,I\n0,1,0,0.0033,7\n0.01,1,0,0.0033,7\n",
                              "line 2: has 5 fields; the header has 4; every row must"),
+    "a-quoted-first-row-too-long": ('t,V,psi_dot,I\n0,1,0,"0.0033",\n0.01,1,0,"0.0033",\n',
+                                    "line 2: has 5 fields; the header has 4; remove the comma"),
     "after-comments-and-units": ("# electroloc log v1 sensor=two-spheres\nt,V,psi_dot,I\n\n0,1,0,0.0033,\n",
                                  "line 4: has 5 fields; the header has 4; remove the comma"),
 }
