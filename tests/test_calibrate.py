@@ -290,6 +290,8 @@ def test_a_calibration_for_another_sensor_or_parameter_set_is_refused(files, tmp
     (lambda d: d["covariance"].update(matrix=[[1.0, 0.0]]), "covariance.matrix"),
     (lambda d: d["covariance"].update(unknowns=["gain[I]", "colour"]), "covariance.unknowns"),
     (lambda d: d["free_value"]["se"].update(I=-1.0), "free_value.se"),
+    # its square overflowed in R: refused as the configuration's R[0], a key the user never wrote
+    (lambda d: d["free_value"]["se"].update(I=1.0e300), "free_value.se"),
     (lambda d: d.update(electroloc_calibration=True), "electroloc_calibration"),
 ])
 def test_a_malformed_calibration_file_is_one_line_naming_the_key(files, tmp_path, edit, key):

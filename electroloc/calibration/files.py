@@ -174,6 +174,8 @@ def read_calibration(path: str | Path) -> Calibration:
         free_value_se = tuple(number(file, vse_r.key(c), vse_r.raw(c)) for c in channels)
         if any(v < 0 for v in free_value_se):
             raise vr.error("se", "every standard error must be >= 0")
+        if any(not math.isfinite(v * v) for v in free_value_se):  # its square is added to R
+            raise vr.error("se", "a standard error is too large to square (an observer adds its square to R)")
     unknowns: tuple[str, ...] = ()
     covariance = None
     if r.has("covariance") and r.data["covariance"] is not None:
