@@ -52,8 +52,6 @@ from .files import file_kind
 RUN_FILE = "run.json"
 #: The largest run record ``rerun`` reads (it holds copies of the inputs, logs of up to 2 GiB included).
 MAX_RECORD_BYTES = 3 * 2**30
-#: The largest input file recorded (the largest a reader takes: a log, ``electroloc.logs.MAX_LOG_BYTES``).
-MAX_INPUT_BYTES = 2 * 2**30
 #: The record's format tag; bumped when a field changes meaning.
 RUN_FORMAT = "electroloc-run/1"
 #: Distributions whose versions every record states (None when not installed).
