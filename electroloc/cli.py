@@ -267,11 +267,11 @@ def sensors(check: bool) -> None:
     name@distribution.
     """
     from .plugin_isolation import one_line
-    from .plugins import SENSOR_GROUP, describe_plugins
+    from .plugins import NO_SENSORS_HINT, SENSOR_GROUP, describe_plugins
 
     described = describe_plugins(SENSOR_GROUP, check)
     if not described:
-        click.echo("no sensor plugins installed (entry-point group electroloc.sensors)")
+        click.echo(f"no sensor plugins installed (entry-point group electroloc.sensors); {NO_SENSORS_HINT}")
         return
     for info, about in described:
         click.echo(f"{one_line(info.name)}  ({one_line(info.distribution)} {one_line(info.version)})")

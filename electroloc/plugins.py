@@ -221,6 +221,11 @@ def list_plugins(group: str = SENSOR_GROUP) -> list[PluginInfo]:
         return sorted(discover(group).values(), key=lambda info: info.name)
 
 
+#: What to say when no sensor plugin is installed (a bare `pip install .`).
+NO_SENSORS_HINT = ("the built-in sensor models are separate distributions: from a clone of electroloc, "
+                   "python -m pip install ./plugins/*")
+
+
 def _info(group: str, kind: str, name: str) -> PluginInfo:
     """The discovered (not loaded) plugin ``name``; unknown and ambiguous names are errors."""
     plugins = discover(group)
@@ -228,7 +233,8 @@ def _info(group: str, kind: str, name: str) -> PluginInfo:
     if info is None:
         usable = sorted(n for n, i in plugins.items() if i.error is None and _usable(group, n))
         listed = ", ".join(usable) if usable else "none"
-        raise PluginError(f"unknown {kind} '{shown_name(name)}'; installed: {listed}")
+        hint = f"; {NO_SENSORS_HINT}" if not usable and group == SENSOR_GROUP else ""
+        raise PluginError(f"unknown {kind} '{shown_name(name)}'; installed: {listed}{hint}")
     if info.error is not None:
         raise PluginError(f"{kind} '{name}' is {info.error}")
     return info

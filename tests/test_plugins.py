@@ -440,3 +440,17 @@ def test_incomplete_plugins_are_reported_broken_not_crashing(monkeypatch):
             pl.load_observer("no-update")
     finally:
         pl.refresh()
+
+
+def test_a_bare_install_says_what_to_install(plugin_state):
+    """`pip install .` alone has no sensor model: the listing and an unknown name say how to get the built-ins."""
+    use_entry_points(plugin_state, [])
+    result = CliRunner().invoke(main, ["sensors"])
+    assert result.exit_code == 0
+    assert result.output.strip() == ("no sensor plugins installed (entry-point group electroloc.sensors); the built-in "
+                                     "sensor models are separate distributions: from a clone of electroloc, python -m "
+                                     "pip install ./plugins/*")
+    with pytest.raises(electroloc.PluginError, match=r"installed: none; the built-in sensor models are separate "
+                                                     r"distributions: from a clone of electroloc, python -m pip "
+                                                     r"install \./plugins/\*$"):
+        electroloc.load_sensor("two-spheres")
