@@ -25,7 +25,7 @@ from typing import Any
 
 from .errors import ScenarioError, shown
 from .scenario import load_yaml
-from .scenario.schema import Key, Reader, string
+from .scenario.schema import Key, Reader, named_document, string
 
 __all__ = ["COMMANDS", "DEFAULT_STUDY", "Entry", "OptionShape", "Study", "load_study", "parse_study"]
 
@@ -158,12 +158,7 @@ def parse_study(data: Any, file: str, options: Mapping[str, Mapping[str, OptionS
     -------
     Study
     """
-    if data is None:
-        raise ScenarioError(file, None, "the file is empty")
-    top = Reader(file, data)
-    top.check_keys(TOP_KEYS)
-    name = string(file, "name", top.raw("name", Path(file).stem), Key("name", "name"))
-    description = string(file, "description", top.raw("description", ""), Key("description", "string"))
+    top, name, description = named_document(file, data, TOP_KEYS)
     raw = top.raw("entries")
     if not isinstance(raw, list) or not raw:
         raise top.error("entries", f"must be a non-empty list of commands to run, got {shown(raw)}")

@@ -375,6 +375,25 @@ def _range_error(key: Key, value: float, unit: str) -> str:
     return text + (f"; {key.hint}" if key.hint else "")
 
 
+def named_document(file: str, data: Any, keys: Iterable[str]) -> tuple[Reader, str, str]:
+    """A study or sweep file's top level: its keys checked, its ``name`` (default: the file's stem) and ``description``.
+
+    Raises
+    ------
+    ScenarioError
+        The file is empty, holds an unknown key, or its name or description is not valid.
+    """
+    from pathlib import Path
+
+    if data is None:
+        raise ScenarioError(file, None, "the file is empty")
+    top = Reader(file, data)
+    top.check_keys(tuple(keys))
+    name = string(file, "name", top.raw("name", Path(file).stem), Key("name", "name"))
+    description = string(file, "description", top.raw("description", ""), Key("description", "string"))
+    return top, name, description
+
+
 def number(file: str, where: str, raw: Any, key: Key | None = None, unit: str | None = None) -> float:
     """A finite float, from a number or a ``"<number> <unit>"`` string, checked against ``key``'s range."""
     unit = key.unit if unit is None and key is not None else (unit or "")

@@ -28,7 +28,7 @@ import numpy as np
 
 from ..errors import ScenarioError, shown
 from ..scenario import load_yaml, split_path
-from ..scenario.schema import Key, Reader, integer, number, string, unit_of
+from ..scenario.schema import Key, Reader, integer, named_document, number, string, unit_of
 
 __all__ = ["Axis", "FigureSpec", "MAX_CELLS", "MAX_VALUES", "SweepSpec", "check_base_file", "confine_scenario",
            "dimension_name", "load_sweep", "parse_sweep"]
@@ -244,12 +244,7 @@ def parse_sweep(data: Any, file: str, allow: Iterable[str | Path] = ()) -> Sweep
     The base scenario must lie in the sweep file's folder or in one of the
     folders ``allow`` names (:func:`confine_scenario`).
     """
-    if data is None:
-        raise ScenarioError(file, None, "the file is empty")
-    top = Reader(file, data)
-    top.check_keys(TOP_KEYS)
-    name = string(file, "name", top.raw("name", Path(file).stem), Key("name", "name"))
-    description = string(file, "description", top.raw("description", ""), Key("description", "string"))
+    top, name, description = named_document(file, data, TOP_KEYS)
     scenario_name = string(file, "scenario", top.raw("scenario"), Key("scenario", "file"))
     scenario = confine_scenario(file, scenario_name, allow)
     runs = integer(file, "runs", top.raw("runs"), Key("runs", "integer", minimum=1, maximum=MAX_RUNS))
