@@ -1,8 +1,8 @@
-"""The README's sweep findings are the committed sweep tables' numbers.
+"""The sweep findings of docs/results.md are the committed sweep tables' numbers.
 
-Each claim is recomputed from ``docs/sweeps/<name>/sweep.csv`` and the
-README must state it as written here; a regenerated sweep that moves a
-number fails this test until the README is brought up to date.
+Each claim is recomputed from ``docs/sweeps/<name>/sweep.csv`` and
+docs/results.md must state it as written here; a regenerated sweep that
+moves a number fails this test until docs/results.md is brought up to date.
 """
 
 from pathlib import Path
@@ -11,8 +11,10 @@ import pandas as pd
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
-README = (ROOT / "README.md").read_text(encoding="utf-8")
-SECTION = README[README.index("## Design studies: sweeps"):README.index("## Tests, golden files")]
+RESULTS = (ROOT / "docs" / "results.md").read_text(encoding="utf-8")
+_START = RESULTS.index("## Design studies: sweeps")
+_END = RESULTS.find("\n## ", _START + 1)  # the next section, or the end of the page
+SECTION = RESULTS[_START:_END if _END != -1 else len(RESULTS)]
 TEXT = " ".join(SECTION.split())
 
 
@@ -104,7 +106,8 @@ def test_spacing():
 
 @pytest.mark.parametrize("name", ["diagonal-noise-threshold", "diagonal-spacing-noise"])
 def test_linked_maps_exist(name):
-    assert f"docs/sweeps/{name}/maps/share_true-" in SECTION
+    # docs/results.md links the map relative to docs/ (tests/test_docs.py checks that the file exists).
+    assert f"](sweeps/{name}/maps/share_true-" in SECTION
 
 
 def test_wall_signal_at_the_first_sample():
