@@ -5,8 +5,9 @@
   in ``electroloc/scenario/schema.py``, and every declared block has one.
   ``python tests/test_docs.py`` rewrites the tables from the declarations
   (review the diff, then commit).
-* Every relative link of ``docs/*.md`` points to a file that exists, and a
-  ``#anchor`` to a heading of that file (GitHub's heading slugs).
+* Every relative link of ``README.md`` and ``docs/*.md`` (among them
+  ``docs/results.md``) points to a file that exists, and a ``#anchor`` to a
+  heading of that file (GitHub's heading slugs).
 * No file users get mentions the authors' private notes on the paper's
   equations, or their shared folder: users do not have them. The repository
   stands alone, and its physics is in ``docs/model.md``.
@@ -193,7 +194,15 @@ def test_slug_matches_github():
     assert slug("Corrections to the paper's text") == "corrections-to-the-papers-text"
 
 
-@pytest.mark.parametrize("doc", sorted(DOCS.glob("*.md")), ids=lambda p: p.name)
+#: The pages whose relative links are checked: the README and every page of docs/.
+LINKED_DOCS = [ROOT / "README.md", *sorted(DOCS.glob("*.md"))]
+
+
+def test_link_check_covers_the_readme_and_the_results():
+    assert {ROOT / "README.md", DOCS / "results.md", DOCS / "development.md"} <= set(LINKED_DOCS)
+
+
+@pytest.mark.parametrize("doc", LINKED_DOCS, ids=lambda p: str(p.relative_to(ROOT)))
 def test_relative_links_resolve(doc):
     broken = []
     for target in relative_links(doc):
