@@ -14,7 +14,7 @@ max_degree=96); each state's solver error estimate (A, the largest change of
 any channel between the last two degrees) is kept, and at the worst states
 the values are recomputed 8 degrees finer as an independent check.
 
-Usage: python benchmarks/eq6_near_wall.py [out.csv]   (about 80 s of one core; the README's near column)
+Usage: python benchmarks/eq6_near_wall.py [out.csv]   (about 80 s of one core; docs/results.md's near column)
 """
 
 from __future__ import annotations
@@ -102,7 +102,7 @@ def main(out: str = "eq6_near_wall.csv") -> None:
         f = dipole_currents(d, a, degree=int(r.degree) + 8, **PHYS)
         print(f"  gap {ln[4]:g} R alpha {ln[5]:g}: dI {f[0] - r.I_exact:+.1e} {f[1] - r.front_exact:+.1e} "
               f"{f[2] - r.rear_exact:+.1e}")
-    # Range per gap (max over headings) for the README.
+    # Range per gap (max over headings) for docs/results.md.
     print("per gap: max over alpha of model/exact-1 (wall I, front, rear), and min")
     for g, sub in df.groupby("gap_R"):
         print(f"  {g:5.3g} R: wall {sub.rel_wall.min():+.2%}..{sub.rel_wall.max():+.2%}  "

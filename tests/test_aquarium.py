@@ -1,7 +1,7 @@
 """The aquarium example's committed files are what the code makes of its scenarios.
 
 ``examples/aquarium`` ships two logs standing in for recordings and the
-calibration made from one of them; the README and examples/aquarium/README.md
+calibration made from one of them; docs/results.md and examples/aquarium/README.md
 quote numbers from them. These tests remake the files with the commands the
 example's README gives and compare them (to the precision the files carry,
 and the fit to a thousandth of its standard errors), so the example can

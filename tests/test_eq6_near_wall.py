@@ -1,7 +1,7 @@
-"""The README's near-wall errors of eqs. (6) and (7), from the reference solver itself (not the table).
+"""The near-wall errors of eqs. (6) and (7) in docs/results.md, from the reference solver itself (not the table).
 
 The exact table starts at a gap of 0.36 R head-on and 1.75 R parallel to the wall, so
-`electroloc validate` cannot see the worst near-wall states; the README's "near" column
+`electroloc validate` cannot see the worst near-wall states; docs/results.md's "near" column
 (1 to 31 % and 2 to 59 % too strong over gaps of 0.25-1 R and every heading) comes from
 `benchmarks/eq6_near_wall.py`. Its two ends are checked here, at the scenarios' geometry.
 """

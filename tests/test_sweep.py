@@ -488,7 +488,7 @@ def test_heatmap_and_line_figures():
     ("diagonal-spacing-noise", {"spacing": 0.5, "noise": 1e-7}, "Ofk1"),
 ])
 def test_committed_sweep_results_are_what_the_code_computes(name, cell_values, observer):
-    """The committed maps' numbers (README) come from the code: one unit recomputed in full, compared exactly."""
+    """The committed maps' numbers (docs/results.md) come from the code: one unit recomputed in full, exactly."""
     committed = ROOT / "docs" / "sweeps" / name / "sweep.csv"
     frame = pd.read_csv(committed)
     plan = plan_sweep(load_sweep(ROOT / "scenarios" / "sweeps" / f"{name}.yaml", allow=[ROOT / "scenarios"]),
