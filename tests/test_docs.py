@@ -224,6 +224,52 @@ def test_link_check_catches_a_broken_link(tmp_path):
     assert anchors(tmp_path / "b.md") == {"title", "some-code-here"}
 
 
+# ------------------------------------------------------------ the README's first scenario
+def readme_section(title: str) -> str:
+    text = (ROOT / "README.md").read_text(encoding="utf-8")
+    start = text.index(f"## {title}\n")
+    end = text.find("\n## ", start + 1)
+    return text[start:end if end != -1 else len(text)]
+
+
+def test_the_readmes_first_scenario_runs_as_it_says(tmp_path, monkeypatch):
+    """"Your first scenario": its YAML, saved under its name, and its command write the files it lists."""
+    from click.testing import CliRunner
+
+    from electroloc.cli import main
+
+    section = readme_section("Your first scenario")
+    (scenario,) = re.findall(r"^```yaml\n(.*?)^```", section, re.M | re.S)
+    (command,) = re.findall(r"^```bash\n(.*?)^```", section, re.M | re.S)
+    name = re.search(r"Save this as `([\w.-]+\.yaml)`", section).group(1)
+    args = command.split()
+    assert args[:2] == ["electroloc", "observe"] and name in args
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / name).write_text(scenario, encoding="utf-8")
+    result = CliRunner().invoke(main, args[1:])
+    assert result.exit_code == 0, result.output
+    out = tmp_path / args[args.index("--out") + 1]
+    for spelt, listed in (("table2.md", "table2.md"), ("my-wall/estimates.csv", "my-wall/estimates.csv"),
+                          ("estimates.png", "my-wall/estimates.png"), ("paths.png", "paths.png")):
+        assert f"`{spelt}`" in section and (out / listed).is_file(), listed
+    rows = [r for r in (out / "table2.md").read_text(encoding="utf-8").splitlines() if r.startswith("| my-wall")]
+    assert len(rows) == 2  # one row per initial estimate
+
+
+def test_the_readmes_first_scenario_is_refused_when_too_long(tmp_path):
+    """The README says a too long `duration` is refused, naming the time a sphere would touch the wall."""
+    from click.testing import CliRunner
+
+    from electroloc.cli import main
+
+    (scenario,) = re.findall(r"^```yaml\n(.*?)^```", readme_section("Your first scenario"), re.M | re.S)
+    path = tmp_path / "long.yaml"
+    path.write_text(scenario.replace("duration: 5 s", "duration: 6 s"), encoding="utf-8")
+    result = CliRunner().invoke(main, ["observe", str(path), "--out", str(tmp_path / "out")])
+    assert result.exit_code == 2 and "leaves the validity domain" in result.output and "at t = " in result.output
+    assert not (tmp_path / "out").exists()
+
+
 # ------------------------------------------------------------ private sources
 SHIPPED = ("docs", "scenarios", "electroloc", "plugins", "examples")
 TEXT_SUFFIXES = {".md", ".py", ".yaml", ".yml", ".toml", ".txt", ".csv", ".cfg", ".ini", ".json", ".rst"}
