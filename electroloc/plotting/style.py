@@ -14,7 +14,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import OutputError
-from ..outputs import FIGURE_FORMATS
+from ..tables import FIGURE_FORMATS
 
 #: A figure width that fits one column of a two-column paper, in inches.
 COLUMN_WIDTH = 3.5

@@ -167,7 +167,7 @@ def have_xarray() -> bool:
 
 
 def _xarray():
-    from ..outputs import optional_module
+    from ..tables import optional_module
 
     return optional_module("xarray", "the netCDF dataset", XARRAY_HINT)
 

@@ -228,8 +228,8 @@ def write_outputs(result: SweepResult, folder: str | Path, figure_format: str = 
     list of Path
         The files written.
     """
-    from ..outputs import write_csv
     from ..plotting import save
+    from ..tables import write_csv
     from .figures import default_figures, draw_figure, figure_names
 
     report = report or (lambda line: None)
