@@ -43,17 +43,18 @@ from __future__ import annotations
 import datetime
 import hashlib
 import io
-import math
 import re
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from .csvio import _DELIMITER_NAMES, MAX_HEADER_CHARS, MAX_LOG_COLUMNS, csv_head, parse_floats
 from .errors import ScenarioError
 from .files import MAGIC_BYTES, csv_columns, open_regular, read_limited, refuse_compressed
+from .logdata import GAP_FACTOR, Log
 from .plausibility import (
     PLAUSIBILITY,
     Plausible,
@@ -63,104 +64,26 @@ from .plausibility import (
     mapping_hint,
     plausibility_table,
 )
-from .scenario.build import ISO_TIME
+from .scenario.build import ISO_TIME, log_column_unit
 from .scenario.model import LogFormat
+from .scenario.quantities import UNITS
+from .tables import write_table
 
 _MICROSECOND = datetime.timedelta(microseconds=1)
 
-__all__ = ["LOG_VERSION", "PLAUSIBILITY", "Log", "LogSize", "Plausible", "check_log", "check_scale", "csv_head",
-           "describe", "expected_free_value", "log_header", "log_size", "plausibility_table", "read_log",
+__all__ = ["GAP_FACTOR", "LOG_VERSION", "PLAUSIBILITY", "Log", "LogSize", "Plausible", "check_log", "check_scale",
+           "csv_head", "describe", "expected_free_value", "log_header", "log_size", "plausibility_table", "read_log",
            "write_log"]
 
 LOG_VERSION = 1
 #: The largest log file read.
 MAX_LOG_BYTES = 2 * 2**30
-#: The most columns a log may have (t, V, psi_dot, the channels, d, alpha), and the longest header or comment
-#: line (a header naming one column a million times must be refused before pandas sees it).
-MAX_LOG_COLUMNS = 256
-MAX_HEADER_CHARS = 64 * 2**10
 #: Parquet: the largest footer (the file's metadata) and the largest page once decompressed; a cell is a
 #: number (INT32, INT64, FLOAT or DOUBLE), so at most 8 bytes.
 MAX_PARQUET_FOOTER_BYTES = 16 * 2**20
 MAX_PARQUET_PAGE_BYTES = 64 * 2**20
 _PARQUET_NUMBERS = ("INT32", "INT64", "FLOAT", "DOUBLE")
-#: A step this many times the median step is a gap.
-GAP_FACTOR = 5.0
 _HEADER = re.compile(r"^#\s*electroloc log\b(.*)$")
-
-
-@dataclass(frozen=True)
-class Log:
-    """A run's log.
-
-    Attributes
-    ----------
-    sensor : str
-        The sensor whose channels the log holds.
-    channels : tuple of str
-    t : ndarray (T,), s
-    V, psi_dot : ndarray (T,) or (T, N)
-        The measured inputs (m/s, rad/s); ``(T, N)`` for a batch of Monte
-        Carlo runs with their own odometry noise.
-    y : ndarray (T, m) or (T, N, m), A
-        The channels; NaN where a sample has no measurement.
-    d, alpha : ndarray (T,) or None
-        The truth, when known (m, rad).
-    free_values : ndarray (m,) or None
-        The far-field values of the truth (simulated logs), A.
-    path : str or None
-        The file it was read from.
-    meta : mapping
-        What made it (for simulated logs: the truth model and its provider).
-    sha256 : str or None
-        The hex SHA-256 of the bytes read (a log read from a file).
-    """
-
-    sensor: str
-    channels: tuple[str, ...]
-    t: np.ndarray
-    V: np.ndarray
-    psi_dot: np.ndarray
-    y: np.ndarray
-    d: np.ndarray | None = None
-    alpha: np.ndarray | None = None
-    free_values: np.ndarray | None = None
-    path: str | None = None
-    meta: Mapping[str, Any] = field(default_factory=dict)
-    sha256: str | None = None
-
-    @property
-    def n_samples(self) -> int:
-        return int(self.t.shape[0])
-
-    @property
-    def has_truth(self) -> bool:
-        return self.d is not None and self.alpha is not None
-
-    @property
-    def dts(self) -> np.ndarray:
-        """The step lengths (s), shape ``(T - 1,)``."""
-        return np.diff(self.t)
-
-    def gaps(self) -> list[tuple[int, float]]:
-        """``(index, length)`` of every step over :data:`GAP_FACTOR` times the median step."""
-        dts = self.dts
-        if dts.size == 0:
-            return []
-        median = float(np.median(dts))
-        return [(int(i), float(dts[i])) for i in np.flatnonzero(dts > GAP_FACTOR * median)]
-
-    def to_frame(self):
-        """The log as a DataFrame in the file's column order (a single run only)."""
-        import pandas as pd
-
-        if self.y.ndim != 2:
-            raise ValueError("a batch log has no single table; select a run first")
-        cols: dict[str, Any] = {"t": self.t, "V": self.V, "psi_dot": self.psi_dot}
-        cols.update({c: self.y[:, j] for j, c in enumerate(self.channels)})
-        if self.has_truth:
-            cols.update({"d": self.d, "alpha": self.alpha})
-        return pd.DataFrame(cols)
 
 
 def log_header(log: Log) -> str:
@@ -177,8 +100,6 @@ def log_header(log: Log) -> str:
 def write_log(log: Log, path_stem: str | Path, table_format: str = "csv") -> Path:
     """Write a single-run log as ``<path_stem>.csv`` (first line the :func:`log_header` comment) or ``.parquet``
     (the header in the schema's metadata)."""
-    from .outputs import write_table
-
     return write_table(log.to_frame(), path_stem, table_format, comment=log_header(log))
 
 
@@ -471,7 +392,6 @@ def column_index(file: str, columns: list[str], sensor: str, channels: Sequence[
 
 def _is_unit(cell: str) -> bool:
     """Whether ``cell`` (``ms``, ``(deg/s)``, ``[mA]``) names a unit a log column may be in."""
-    from .scenario.quantities import UNITS
 
     text = cell.strip().strip("()[]{}").strip()
     return text == ISO_TIME or any(text in table for table in UNITS.values())
@@ -575,9 +495,6 @@ def units_row_cells(line: bytes, at: str, file: str, delimiter: str) -> list[str
 def _check_units_row(file: str, line: str, cells: list[str], index: Mapping[str, int], fmt: LogFormat,
                      where: Callable[[str], str]) -> None:
     """Each units-row cell that names a unit must be the one the log: block gives its column (SI by default)."""
-    from .scenario.build import log_column_unit
-    from .scenario.quantities import UNITS
-
     for name, i in index.items():
         if i >= len(cells):
             continue
@@ -709,91 +626,6 @@ def iso_seconds(cells: np.ndarray, at: Callable[[int], str], file: str, missing:
         first = value if first is None else first
         out[i] = iso_offset(value, first, at(i), file)
     return out
-
-
-def parse_floats(cells: np.ndarray) -> np.ndarray:
-    """Numbers from text cells, correctly rounded (so a float written with every digit reads back exactly);
-    NaN where a cell is not a number.
-
-    ``pandas.to_numeric`` is not used: before pandas 2.1 its parser drops digits
-    past the 16th (a Parquet log read back 1e-14 off). Python's ``float`` is
-    exact; it also takes ``1_000`` and non-ASCII digits, which a log must not
-    contain, so such a cell counts as not a number.
-    """
-    try:
-        if all(c.isascii() and "_" not in c for c in cells):
-            return cells.astype(np.float64)
-    except (ValueError, TypeError):
-        pass
-
-    def one(c: str) -> float:
-        if "_" in c or not c.isascii():  # float() also reads '١٢٣' (Arabic-Indic digits) as 123
-            return math.nan
-        try:
-            return float(c)
-        except ValueError:
-            return math.nan
-
-    return np.array([one(c) for c in cells], dtype=np.float64)
-
-
-def csv_head(data: bytes, file: str, what: str = "log", max_columns: int = MAX_LOG_COLUMNS, *,
-             delimiter: str = ",", comment: str = "") -> tuple[str | None, int, int]:
-    """Find and check the header line of the CSV text ``data``, in linear time, before pandas sees it.
-
-    Returns
-    -------
-    comment : str or None
-        The ``#`` comment first line, if there is one.
-    start : int
-        The offset of the header line (after the comment line and blank lines).
-    skip : int
-        The file lines before it.
-
-    ``delimiter`` separates the names; a line starting with ``comment``
-    (one character, or "" for none) before the header is skipped.
-
-    Raises
-    ------
-    ScenarioError
-        No header line within :data:`MAX_HEADER_CHARS`, a header line too long, with more than
-        ``max_columns`` columns, with a quote (a quoted name may span lines: pandas would read another
-        header than the one checked) or naming a column twice.
-    """
-    first = None
-    mark = comment.encode("utf-8") if comment else b""
-    at = skip = 0
-    while True:
-        end = data.find(b"\n", at, at + MAX_HEADER_CHARS + 1)
-        if end < 0:
-            if len(data) - at > MAX_HEADER_CHARS:
-                raise ScenarioError(file, f"line {skip + 1}", f"is longer than {MAX_HEADER_CHARS} characters; "
-                                                             f"a {what}'s header has at most {max_columns} columns")
-            end = len(data)
-        line = data[at:end]
-        if skip == 0 and line.startswith(b"#"):
-            try:
-                first = line.decode("utf-8")
-            except UnicodeDecodeError:
-                raise ScenarioError(file, None, "is not a UTF-8 text (CSV) file") from None
-        elif mark and line.lstrip().startswith(mark):
-            pass
-        elif line.strip():
-            break
-        elif end >= len(data):
-            raise ScenarioError(file, None, "cannot read it as a CSV table with a header line: it has none")
-        at, skip = end + 1, skip + 1
-        if at > MAX_HEADER_CHARS:
-            raise ScenarioError(file, None, f"has no header line in its first {MAX_HEADER_CHARS} characters")
-    if b'"' in line:
-        names = _DELIMITER_NAMES.get(delimiter, delimiter)
-        raise ScenarioError(file, f"line {skip + 1}", f"the header line holds a quote; column names are plain names "
-                                                      f"separated by {names}")
-    csv_columns(line, file, max_columns, MAX_HEADER_CHARS, what, delimiter=delimiter.encode("utf-8"))
-    return first, at, skip
-
-
-_DELIMITER_NAMES = {",": "commas", ";": "semicolons", "\t": "tabs"}
 
 
 def _sha256(fh, block: int = 1 << 24) -> str:

@@ -41,7 +41,7 @@ import numpy as np
 
 from .errors import SampleError, ScenarioError, shown
 from .estimate import detection_rule, early_detection_line, observer_filter, step_length
-from .logs import GAP_FACTOR
+from .logdata import GAP_FACTOR
 from .motion import StepInputs, wrap_angle
 from .observers.base import NEVER, FilterLoop
 from .scenario import ObserverSpec, Scenario

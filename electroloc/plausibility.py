@@ -26,7 +26,7 @@ from .errors import ElectrolocError, ScenarioError
 from .scenario.model import LogFormat
 
 if TYPE_CHECKING:  # pragma: no cover
-    from .logs import Log
+    from .logdata import Log
 
 __all__ = ["PLAUSIBILITY", "PlausibilityError", "Plausible", "check_log", "check_samples", "check_scale",
            "check_window", "expected_free_value", "mapping_hint", "plausibility_table"]
