@@ -26,159 +26,19 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from ..errors import ElectrolocError, ScenarioError
 from ..plausibility import check_log
+from ..scenario.calibration import CALIBRATION_PARAMETERS, PHYSICAL_FIT, Calibration
 
 __all__ = ["CALIBRATION_PARAMETERS", "Calibration", "calibrate"]
 
-#: What may be fitted: per-channel gain and offset, and these physical parameters.
-CALIBRATION_PARAMETERS = ("gain", "offset", "conductivity", "radius", "spacing")
-PHYSICAL_FIT = ("conductivity", "radius", "spacing")
 #: A scaled singular value below this fraction of the largest means "not identifiable".
 IDENTIFIABILITY = 1e-7
-
-
-@dataclass(frozen=True)
-class Calibration:
-    """A fitted calibration (see the module docstring).
-
-    Attributes
-    ----------
-    sensor : str
-        The sensor model it was fitted for, with ``distribution`` and ``version``.
-    channels : tuple of str
-    gain, gain_se : tuple of float
-        Per channel (1).
-    offset, offset_se : tuple of float
-        Per channel (A).
-    parameters : mapping
-        Every parameter of the model as used: the fitted ones at their
-        fitted values, the others as configured.
-    parameter_se : mapping
-        Standard errors of the fitted physical parameters.
-    fitted : tuple of str
-        The unknowns fitted (a subset of :data:`CALIBRATION_PARAMETERS`).
-    far_field : mapping or None
-        ``{"samples": n, "free": (per channel, A), "free_se": (...)}`` from
-        the far-field segment, when the log has one.
-    reduced_chi2 : float
-        Sum of squared noise-normalised residuals over the degrees of freedom.
-    residual_rms : tuple of float
-        Per channel (A).
-    samples : int
-        Samples used.
-    log : str or None, log_sha256 : str or None
-        The calibration log.
-    unknowns : tuple of str
-        The fitted unknowns in the order of ``covariance``: ``gain[<channel>]``,
-        ``offset[<channel>]`` and the physical parameters' names.
-    covariance : tuple of tuples of float, or None
-        Their full covariance (units: 1 for a gain, A for an offset, the
-        parameter's for a physical parameter; products of those off the
-        diagonal). A gain and an offset fitted together are correlated at
-        nearly -1, so the standard errors alone say little about the
-        calibrated model; :meth:`free_value_variance` uses the whole matrix.
-        ``None`` for a file of format 1, which did not store it.
-    free_value, free_value_se : tuple of float, or None
-        Per channel (A): the calibrated model's far-field value
-        ``gain * g(inf; p) + offset`` and its standard error from the full
-        covariance; an observer's default ``R`` adds its square (docs/calibration.md).
-    """
-
-    sensor: str
-    channels: tuple[str, ...]
-    gain: tuple[float, ...]
-    gain_se: tuple[float, ...]
-    offset: tuple[float, ...]
-    offset_se: tuple[float, ...]
-    parameters: Mapping[str, float]
-    parameter_se: Mapping[str, float]
-    fitted: tuple[str, ...]
-    reduced_chi2: float
-    residual_rms: tuple[float, ...]
-    samples: int
-    far_field: Mapping[str, Any] | None = None
-    distribution: str = "?"
-    version: str = "?"
-    log: str | None = None
-    log_sha256: str | None = None
-    unknowns: tuple[str, ...] = ()
-    covariance: tuple[tuple[float, ...], ...] | None = None
-    free_value: tuple[float, ...] | None = None
-    free_value_se: tuple[float, ...] | None = None
-    residuals: np.ndarray | None = field(default=None, repr=False, compare=False)
-    t: np.ndarray | None = field(default=None, repr=False, compare=False)
-    d: np.ndarray | None = field(default=None, repr=False, compare=False)
-
-    def response(self):
-        """The :class:`~electroloc.sensor.Response` an observer applies."""
-        from ..sensor import Response
-
-        return Response(tuple(self.gain), tuple(self.offset))
-
-    def free_value_variance(self, model) -> tuple[float, ...]:
-        """The variance of each channel's calibrated free value ``gain * g(inf; p) + offset`` (A^2).
-
-        First order in the fitted unknowns, with their full covariance: the
-        gradient is ``g(inf)`` for a gain, 1 for an offset and ``gain * dg(inf)/dp``
-        (a central difference) for a physical parameter. Zeros when the file
-        holds no covariance (format 1).
-
-        Parameters
-        ----------
-        model : SensorModel
-            The calibrated sensor model (its ``bind`` and ``free_values``).
-        """
-        m = len(self.channels)
-        if not self.covariance or not self.unknowns:
-            return (0.0,) * m
-        cov = np.asarray(self.covariance, dtype=np.float64)
-        params = dict(self.parameters)
-        free = np.asarray(model.bind(params).free_values(), dtype=np.float64)
-        grad = np.zeros((m, len(self.unknowns)))
-        for k, name in enumerate(self.unknowns):
-            if name.startswith("gain["):
-                c = self.channels.index(name[5:-1])
-                grad[c, k] = free[c]
-            elif name.startswith("offset["):
-                grad[self.channels.index(name[7:-1]), k] = 1.0
-            else:
-                step = 1e-6 * abs(float(params[name])) or 1e-9
-                up = np.asarray(model.bind({**params, name: float(params[name]) + step}).free_values())
-                down = np.asarray(model.bind({**params, name: float(params[name]) - step}).free_values())
-                grad[:, k] = np.asarray(self.gain) * (up - down) / (2.0 * step)
-        variance = np.einsum("ck,kl,cl->c", grad, cov, grad)
-        return tuple(float(max(v, 0.0)) for v in variance)
-
-    def to_frame(self):
-        """One row per fitted quantity: ``quantity, channel, value, standard_error, unit``."""
-        import pandas as pd
-
-        rows = []
-        for j, c in enumerate(self.channels):
-            if "gain" in self.fitted:
-                rows.append(("gain", c, self.gain[j], self.gain_se[j], "1"))
-            if "offset" in self.fitted:
-                rows.append(("offset", c, self.offset[j], self.offset_se[j], "A"))
-            elif self.offset[j] != 0.0:  # derived from the far-field segment, and applied
-                rows.append(("offset_from_far_field", c, self.offset[j], self.offset_se[j], "A"))
-        units = {"conductivity": "S/m", "radius": "m", "spacing": "m"}
-        for p in PHYSICAL_FIT:
-            if p in self.fitted:
-                rows.append((p, "", float(self.parameters[p]), float(self.parameter_se[p]), units[p]))
-        if self.free_value is not None and self.free_value_se is not None:
-            for j, c in enumerate(self.channels):
-                rows.append(("calibrated_free_value", c, self.free_value[j], self.free_value_se[j], "A"))
-        if self.far_field:
-            for j, c in enumerate(self.channels):
-                rows.append(("far_field_value", c, self.far_field["free"][j], self.far_field["free_se"][j], "A"))
-        return pd.DataFrame(rows, columns=["quantity", "channel", "value", "standard_error", "unit"])
 
 
 def _describe_null(vector: np.ndarray, names: Sequence[str]) -> str:

@@ -17,8 +17,11 @@ from typing import Any
 
 import numpy as np
 
+from ..csvio import csv_head, parse_floats
 from ..errors import ElectrolocError, ParameterError, ScenarioError, exception_text, shown
+from ..files import MAGIC_BYTES, read_bounded, refuse_compressed
 from ..sensor import PHYSICAL, Response, check_params
+from .calibration import apply_calibration
 from .model import (
     Convergence,
     Detection,
@@ -711,8 +714,6 @@ def resolve_input_file(file: str, key: str, base: Path, name: Any, what: str = "
 def _inputs_from_csv(file: str, key: str, base: Path, name: Any, duration: float) -> tuple[Inputs, str]:
     path = resolve_input_file(file, key, base, name)
     shown_name = name[:60]
-    from ..files import MAGIC_BYTES, read_bounded, refuse_compressed
-    from ..logs import csv_head
 
     def refused(_file: str, at: str | None, reason: str) -> ScenarioError:
         return ScenarioError(file, key, f"'{shown_name}': {at + ': ' if at else ''}{reason}")
@@ -742,8 +743,6 @@ def _inputs_from_csv(file: str, key: str, base: Path, name: Any, duration: float
         raise ScenarioError(file, key, f"'{shown_name}' must have columns t, V, psi_dot; got {got}")
     text = table.apply(lambda col: col.str.strip())
     empty = ((text == "") | (text.apply(lambda col: col.str.lower()) == "nan")).to_numpy()
-    from ..logs import parse_floats
-
     arr = np.column_stack([parse_floats(text[c].where(text[c] != "", "nan").to_numpy(dtype=object))
                            for c in table.columns])
     if (np.isnan(arr) & ~empty).any():
@@ -794,7 +793,6 @@ def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool) -> 
 
 def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odometry, world,
               input_files) -> ObserverSpec:
-    from ..calibration import apply_calibration
     from ..plugins import load_observer
 
     r = Reader(file, entry, f"observers[{i}]")
