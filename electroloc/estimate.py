@@ -33,9 +33,13 @@ from .scenario import ObserverSpec, Scenario
 __all__ = [
     "ESTIMATE_COLUMNS", "DetectionRule", "Estimation", "ObserverRun", "build_filter", "detection_rule",
     "detection_start", "detection_warnings", "early_detection_line", "estimate", "log_steps", "observer_filter",
-    "observer_sensor", "step_length",
+    "observer_sensor", "run_metrics", "step_length", "table2", "TABLE2_COLUMNS",
 ]
 
+TABLE2_COLUMNS = (
+    "test", "observer", "init", "detection_time", "convergence_time", "convergence_distance", "converged_to",
+    "diverged",
+)
 ESTIMATE_COLUMNS = ("t", "observer", "init", "d", "alpha", "d_hat", "alpha_hat", "P_dd", "P_da", "P_aa",
                     "active", "diverged")
 
@@ -268,9 +272,7 @@ class Estimation:
 
     def metrics_frame(self):
         """Table II's measures per observer and initial estimate (needs truth columns)."""
-        from .observe import table2
-
-        return table2([self])  # type: ignore[list-item]  # an Estimation has what table2 reads of an Observation
+        return table2([self])
 
 
 def estimate(
@@ -455,3 +457,58 @@ def summary_table(estimation: Estimation):
             "nees_lower": lower, "nees_upper": upper,
         })
     return pd.DataFrame(rows, columns=list(SUMMARY_COLUMNS))
+
+
+def _log_of(obj, name: str) -> Log:
+    return obj.log if isinstance(obj, Estimation) else obj.log_of(name)
+
+
+def run_metrics(observation, name: str) -> dict[str, np.ndarray]:
+    """Table II's measures for every run of one observer, as arrays of shape ``(N,)``.
+
+    ``observation`` is an :class:`~electroloc.observe.Observation` or an :class:`Estimation`
+    whose log has truth columns.
+    """
+    sc = observation.scenario
+    log = _log_of(observation, name)
+    if not log.has_truth:
+        raise ElectrolocError(f"{log.path or 'the log'}: Table II needs the truth columns d and alpha")
+    run = observation.runs[name]
+    res = run.result
+    tol = sc.convergence
+    healthy = res.active & ~res.diverged
+    d, alpha = log.d[:, None], log.alpha[:, None]  # type: ignore[index]  # has_truth: both set
+    d_hat, alpha_hat = res.x[..., 0], res.x[..., 1]
+    ok = metrics.in_tolerance(d, alpha, d_hat, alpha_hat, tol.tol_d, tol.tol_alpha) & healthy
+    ok_mirror = metrics.in_tolerance(d, alpha, d_hat, alpha_hat, tol.tol_d, tol.tol_alpha, mirror=True) & healthy
+    index = metrics.convergence_index(ok, run.start)
+    return {
+        "detection_time": metrics.detection_time(log.t, run.start),
+        "convergence_time": metrics.convergence_time(log.t, run.start, index),
+        "convergence_distance": metrics.convergence_distance(log.d, index),  # type: ignore[arg-type]
+        "converged_to": metrics.converged_to(ok[-1], ok_mirror[-1]),
+        "diverged": res.diverged[-1].astype(int),
+    }
+
+
+def table2(observations: Sequence[Any]):
+    """Table II: one row per (test, observer, initial estimate); times in s, distances in m.
+
+    ``observations``: each an :class:`~electroloc.observe.Observation` or an :class:`Estimation` whose log has
+    truth columns.
+
+    ``convergence_time`` and ``convergence_distance`` are empty (NaN) when the
+    estimate never stays within the scenario's tolerances until the end.
+    """
+    import pandas as pd
+
+    rows = []
+    for obs in observations:
+        for name in obs.runs:
+            m = run_metrics(obs, name)
+            for i in range(len(m["detection_time"])):
+                rows.append({
+                    "test": obs.scenario.name, "observer": name, "init": i,
+                    **{k: (v[i].item() if hasattr(v[i], "item") else v[i]) for k, v in m.items()},
+                })
+    return pd.DataFrame(rows, columns=list(TABLE2_COLUMNS))

@@ -13,18 +13,20 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import metrics
 from .errors import ElectrolocError, shown
-from .estimate import Estimation, ObserverRun, build_filter, detection_start, estimate
+from .estimate import (
+    Estimation,
+    ObserverRun,
+    build_filter,
+    detection_start,
+    estimate,
+    run_metrics,
+    table2,
+)
 from .estimate import estimates_table as _estimates_table
 from .logs import Log
 from .scenario import Scenario
 from .simulate import Simulation
-
-TABLE2_COLUMNS = (
-    "test", "observer", "init", "detection_time", "convergence_time", "convergence_distance", "converged_to",
-    "diverged",
-)
 
 
 @dataclass(frozen=True)
@@ -117,64 +119,12 @@ def observe(
     return Observation(simulation, estimations)
 
 
-def _log_of(obj, name: str) -> Log:
-    return obj.log if isinstance(obj, Estimation) else obj.log_of(name)
-
-
 def estimates_table_of(observations: Sequence) -> object:
     """``estimates.csv`` of observations or estimations, rows by observer, initial estimate, time."""
     ests = []
     for obs in observations:
         ests += list(obs.estimations.values()) if isinstance(obs, Observation) else [obs]
     return _estimates_table(ests)
-
-
-def run_metrics(observation, name: str) -> dict[str, np.ndarray]:
-    """Table II's measures for every run of one observer, as arrays of shape ``(N,)``.
-
-    ``observation`` is an :class:`Observation` or an :class:`Estimation`
-    whose log has truth columns.
-    """
-    sc = observation.scenario
-    log = _log_of(observation, name)
-    if not log.has_truth:
-        raise ElectrolocError(f"{log.path or 'the log'}: Table II needs the truth columns d and alpha")
-    run = observation.runs[name]
-    res = run.result
-    tol = sc.convergence
-    healthy = res.active & ~res.diverged
-    d, alpha = log.d[:, None], log.alpha[:, None]  # type: ignore[index]  # has_truth: both set
-    d_hat, alpha_hat = res.x[..., 0], res.x[..., 1]
-    ok = metrics.in_tolerance(d, alpha, d_hat, alpha_hat, tol.tol_d, tol.tol_alpha) & healthy
-    ok_mirror = metrics.in_tolerance(d, alpha, d_hat, alpha_hat, tol.tol_d, tol.tol_alpha, mirror=True) & healthy
-    index = metrics.convergence_index(ok, run.start)
-    return {
-        "detection_time": metrics.detection_time(log.t, run.start),
-        "convergence_time": metrics.convergence_time(log.t, run.start, index),
-        "convergence_distance": metrics.convergence_distance(log.d, index),  # type: ignore[arg-type]
-        "converged_to": metrics.converged_to(ok[-1], ok_mirror[-1]),
-        "diverged": res.diverged[-1].astype(int),
-    }
-
-
-def table2(observations: Sequence[Observation]):
-    """Table II: one row per (test, observer, initial estimate); times in s, distances in m.
-
-    ``convergence_time`` and ``convergence_distance`` are empty (NaN) when the
-    estimate never stays within the scenario's tolerances until the end.
-    """
-    import pandas as pd
-
-    rows = []
-    for obs in observations:
-        for name in obs.runs:
-            m = run_metrics(obs, name)
-            for i in range(len(m["detection_time"])):
-                rows.append({
-                    "test": obs.scenario.name, "observer": name, "init": i,
-                    **{k: (v[i].item() if hasattr(v[i], "item") else v[i]) for k, v in m.items()},
-                })
-    return pd.DataFrame(rows, columns=list(TABLE2_COLUMNS))
 
 
 def _cell(value, fmt: str = "{:.2f}") -> str:
