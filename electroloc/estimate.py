@@ -22,6 +22,7 @@ from typing import Any
 import numpy as np
 
 from . import metrics
+from .consistency import chi2_bounds
 from .errors import ElectrolocError, PluginError, ScenarioError, exception_text
 from .logs import Log
 from .motion import StepInputs, wrap_angle
@@ -440,7 +441,6 @@ def summary_table(estimation: Estimation):
     """``summary.csv``: per run, the RMSE over the samples after detection and how the NEES sits in its 95 % band."""
     import pandas as pd
 
-    from .consistency import chi2_bounds
 
     errors = errors_table(estimation)
     lower, upper = (float(v) for v in chi2_bounds(1, 2))

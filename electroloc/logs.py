@@ -64,6 +64,7 @@ from .plausibility import (
     mapping_hint,
     plausibility_table,
 )
+from .plugins import load_sensor
 from .scenario.build import ISO_TIME, log_column_unit
 from .scenario.model import LogFormat
 from .scenario.quantities import UNITS
@@ -168,7 +169,6 @@ def column_where(fmt: LogFormat, name: str, index: Mapping[str, int]) -> str:
 
 def _for_config(config, sensor, channels, free_value, detection):
     """The sensor, channels, free value and detection channel a configuration gives a log."""
-    from .plugins import load_sensor
 
     if sensor is None:
         sensors = list(config.sensors)

@@ -50,7 +50,9 @@ from .estimate import build_filter, detection_start, observer_sensor
 from .motion import StepInputs
 from .observers.base import FilterResult, run_filter
 from .pcrb import PCRB, pcrb
+from .plugins import load_sensor
 from .scenario import ObserverSpec, Scenario
+from .sensor import ResponseBound, SubsetBound
 from .simulate import Simulation, measured_inputs, noise_sigmas, sensor_rng
 
 __all__ = [
@@ -154,7 +156,6 @@ def noise_realisations(scenario: Scenario, sensor: str, clean: np.ndarray, runs:
     """
     clean = np.asarray(clean, dtype=np.float64)
     T, m = clean.shape
-    from .plugins import load_sensor
 
     sigma = noise_sigmas(scenario, load_sensor(sensor).channels)
     y = np.empty((T, len(runs), m))
@@ -211,8 +212,6 @@ def truth_sensor(scenario: Scenario, sensor: str):
 
     Its truth model, on the sensor's channels, through the instrument's response.
     """
-    from .plugins import load_sensor
-    from .sensor import ResponseBound, SubsetBound
 
     spec = scenario.truth[sensor]
     bound = load_sensor(spec.model).bind(spec.params)

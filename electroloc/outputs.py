@@ -42,7 +42,9 @@ def write_simulations(simulations, folder: str | Path, figure_format: str = "png
     With ``figures=False`` no figure is drawn (nor matplotlib imported).
     """
     if figures:
+        # matplotlib only where figures are drawn: --no-figures imports none (tests/test_startup.py)
         from . import plotting
+    # start-up: `electroloc --help` imports outputs, and the result modules import numpy
     from .logs import write_log
     from .simulate import measurements_table, trajectory_table
 
@@ -72,7 +74,9 @@ def write_observations(observations, folder: str | Path, figure_format: str = "p
     where each run placed the wall). With ``figures=False`` no figure is drawn.
     """
     if figures:
+        # matplotlib only where figures are drawn: --no-figures imports none (tests/test_startup.py)
         from . import plotting
+    # start-up: `electroloc --help` imports outputs, and the result modules import numpy
     from .observe import estimates_table, table2, table2_markdown
 
     folder = Path(folder)
@@ -113,6 +117,7 @@ def write_observability(results, folder: str | Path, figure_format: str = "png",
     import pandas as pd
 
     if figures:
+        # matplotlib only where figures are drawn: --no-figures imports none (tests/test_startup.py)
         from . import plotting
 
     folder = Path(folder)
@@ -143,7 +148,9 @@ def write_montecarlo(studies, folder: str | Path, keep_runs: bool = False, figur
     ``table2_mc.csv``. With ``figures=False`` no figure is drawn.
     """
     if figures:
+        # matplotlib only where figures are drawn: --no-figures imports none (tests/test_startup.py)
         from . import plotting
+    # start-up: `electroloc --help` imports outputs, and the result modules import numpy
     from .montecarlo import consistency_table, montecarlo_table, runs_table, table2_mc
 
     folder = Path(folder)
@@ -169,7 +176,10 @@ def write_estimation(estimation, folder: str | Path, figure_format: str = "png")
     with truth columns in the log also ``table2.csv``, ``table2.md``,
     ``errors.csv`` and ``summary.csv``.
     """
+    # matplotlib only where figures are drawn: --no-figures imports none (tests/test_startup.py)
     from . import plotting
+
+    # start-up: `electroloc --help` imports outputs, and the result modules import numpy
     from .estimate import errors_table, estimates_table, summary_table
     from .observe import table2, table2_markdown
 
@@ -191,7 +201,10 @@ def write_calibration_outputs(calibration, folder: str | Path, figure_format: st
     """Write ``calibrate``'s outputs: ``calibration.yaml``, ``calibration.csv``, ``residuals.csv`` and the figure."""
     import pandas as pd
 
+    # matplotlib only where figures are drawn: --no-figures imports none (tests/test_startup.py)
     from . import plotting
+
+    # start-up: `electroloc --help` imports outputs, and the result modules import numpy
     from .calibration import write_calibration
 
     folder = Path(folder)
@@ -208,6 +221,7 @@ def write_validation(maps, along, folder: str | Path, figure_format: str = "png"
     """Write ``validate``'s outputs: error maps (CSV and figure), the summary, and errors along trajectories."""
     import pandas as pd
 
+    # matplotlib only where figures are drawn: --no-figures imports none (tests/test_startup.py)
     from . import plotting
 
     folder = Path(folder)

@@ -23,7 +23,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .errors import ElectrolocError, ScenarioError
+from .plugins import load_sensor
 from .scenario.model import LogFormat
+from .scenario.quantities import UNITS
 
 if TYPE_CHECKING:  # pragma: no cover
     from .logdata import Log
@@ -97,7 +99,6 @@ def expected_free_value(config, sensor: str) -> float | None:
     symbolic model's at the configuration's nominal parameters. None when
     none is known (a tabulated model).
     """
-    from .plugins import load_sensor
 
     model = load_sensor(sensor)
     spec = next((o for o in config.observers if o.sensor == sensor), None)
@@ -143,7 +144,6 @@ def check_log(log: Log, config: Any = None, sensor: str | None = None, *, spacin
         spacing = float(config.params["spacing"]) if spacing is None else spacing
         log_format = config.log_format if log_format is None else log_format
         if free_value is None:
-            from .plugins import load_sensor
 
             name = sensor or log.sensor
             try:
@@ -191,7 +191,6 @@ def check_samples(log: Log, log_format: LogFormat | None = None, *, line_of: Cal
                 hint = f"; check its unit (the log: block says {declared[name]})"
             else:
                 if len(likely) > 1:  # the unit that brings the median nearest the 1 m/s a robot typically moves at
-                    from .scenario.quantities import UNITS
 
                     typical = float(np.median(flat)) or float(flat.max())
                     likely = tuple(sorted(likely, key=lambda u: abs(math.log10(typical * UNITS[si][u]))))
@@ -256,7 +255,6 @@ def check_scale(log: Log, detection: str, free_value: float, log_format: LogForm
         times off; the message gives the factor and, where a unit explains
         it (mA read as A), that unit and the ``log:`` line that fixes it.
     """
-    from .scenario.quantities import UNITS
 
     if free_value == 0:
         return

@@ -45,8 +45,10 @@ from importlib import metadata
 from pathlib import Path
 from typing import Any
 
-from .errors import OutputError, shown
+from .errors import OutputError, ScenarioError, shown
 from .files import file_kind
+from .plugins import OBSERVER_GROUP, SENSOR_GROUP, load_sensor
+from .resources import Need, Plan, check
 
 #: The record's file name inside an output folder.
 RUN_FILE = "run.json"
@@ -288,7 +290,6 @@ class Pinned:
 
     def read(self, reader: Any) -> Any:
         """``reader(self.path)``, with a :class:`~electroloc.errors.ScenarioError` naming the original file."""
-        from .errors import ScenarioError
 
         try:
             return reader(self.path)
@@ -410,7 +411,6 @@ def scenario_inputs(scenarios: Sequence[Any], param: str = "scenarios") -> list[
 
 def model_providers(scenarios: Sequence[Any]) -> dict[str, dict[str, str]]:
     """Which distribution and version supplied every sensor model the scenarios use (truth and observers)."""
-    from .plugins import load_sensor
 
     names: list[str] = []
     for sc in scenarios:
@@ -449,7 +449,6 @@ def plugin_distributions() -> dict[str, list[dict[str, str | None]]]:
 
     Read from the installed metadata; no plugin is imported.
     """
-    from .plugins import OBSERVER_GROUP, SENSOR_GROUP
 
     groups: dict[str, list[dict[str, str | None]]] = {}
     for group in (SENSOR_GROUP, OBSERVER_GROUP):
@@ -594,7 +593,6 @@ def _load_record(folder: Path) -> tuple[Path, bytes, dict[str, Any], list[Stored
     except ValueError as exc:
         raise OutputError(f"{path}: {exc}; a run record is one electroloc wrote") from None
     try:
-        from .resources import Need, Plan, check
 
         # The text, the parsed record and the decoded copies of the inputs.
         size = st.st_size

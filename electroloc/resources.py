@@ -44,6 +44,7 @@ from types import EllipsisType
 from typing import TYPE_CHECKING
 
 from .errors import ResourceError
+from .plugins import load_sensor
 
 if TYPE_CHECKING:
     from .logs import LogSize
@@ -422,7 +423,6 @@ def _samples(scenario) -> int:
 
 
 def _channels(names: Iterable[str]) -> int:
-    from .plugins import load_sensor
 
     return sum(len(load_sensor(n).channels) for n in names)
 
@@ -501,7 +501,6 @@ def estimate_estimate(log, config, names: Iterable[str] | None = None) -> Plan:
 def estimate_montecarlo(scenarios: Sequence, n_runs: int, names: Iterable[str] | None = None,
                         keep_runs: bool = False) -> Plan:
     """What ``electroloc observe --runs N [--keep-runs]`` needs for ``scenarios``."""
-    from .plugins import load_sensor
 
     names = None if names is None else list(names)
     N = int(n_runs)
@@ -537,9 +536,9 @@ def estimate_observability(scenarios: Sequence, order: int | None = None) -> Pla
     pair search, window by window, and building the Lie derivatives (once
     per sensor and order).
     """
+    # start-up: `electroloc --help` imports resources (through provenance), and these import numpy
     from .observability.lie import CHUNK
     from .observability.pairs import GRID_BLOCK_BYTES
-    from .plugins import load_sensor
 
     needs = []
     built: set[tuple[str, int]] = set()
@@ -584,6 +583,7 @@ def estimate_log(path: str | Path, key: str = "LOG", found: LogSize | None = Non
     ScenarioError
         What the reader would refuse about the file's kind, size or structure (one line).
     """
+    # start-up: `electroloc --help` imports resources (through provenance), and these import numpy
     from .logs import log_size
 
     found = log_size(path) if found is None else found

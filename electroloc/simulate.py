@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DomainError
+from .errors import DomainError, ScenarioError
 from .logs import Log
 from .motion import Trajectory, integrate
 from .plugins import load_sensor
-from .scenario import Scenario
+from .scenario import Scenario, as_scenario
 
 __all__ = ["Measurements", "Simulation", "measured_inputs", "noise_sigmas", "sensor_rng", "simulate"]
 
@@ -192,11 +192,9 @@ def simulate(scenario: Scenario | str | os.PathLike[str]) -> Simulation:
     ScenarioError
         A path that is not a valid scenario, or an observer configuration.
     """
-    from .scenario import as_scenario
 
     scenario = as_scenario(scenario)
     if scenario.kind != "scenario":
-        from .errors import ScenarioError
 
         raise ScenarioError(scenario.path, None, "is an observer configuration; simulating needs a scenario")
     trajectory = integrate(scenario.inputs, scenario.times, scenario.d0, scenario.alpha0, scenario.pose0)

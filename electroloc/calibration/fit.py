@@ -33,6 +33,7 @@ import numpy as np
 
 from ..errors import ElectrolocError, ScenarioError
 from ..plausibility import check_log
+from ..plugins import load_sensor
 from ..scenario.calibration import CALIBRATION_PARAMETERS, PHYSICAL_FIT, Calibration
 
 __all__ = ["CALIBRATION_PARAMETERS", "Calibration", "calibrate"]
@@ -78,7 +79,6 @@ def calibrate(log, config, sensor: str, fit: Sequence[str] = ("gain", "offset"))
     """
     import scipy.optimize
 
-    from ..plugins import load_sensor
 
     fit = tuple(dict.fromkeys(fit))
     unknown = [f for f in fit if f not in CALIBRATION_PARAMETERS]

@@ -36,7 +36,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from ..errors import ElectrolocError, PluginError, exception_text
+from ..errors import ElectrolocError, PluginError, exception_text, shown
 from ..motion import TWO_PI, StepInputs, rk4_increment, wrap_angle  # noqa: F401  (wrap_angle re-exported)
 from ..sensor import BoundSensor
 
@@ -286,7 +286,6 @@ class BatchFilter(ABC):
             An unknown option, or a bad value; the message starts with the
             option's name (the scenario loader adds the file and key).
         """
-        from ..errors import shown
 
         out = dict(cls.OPTIONS)
         for key, value in options.items():

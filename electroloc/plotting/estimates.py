@@ -6,12 +6,13 @@ import math
 
 import numpy as np
 
+from ..metrics import detection_time
+from ..motion import wrap_angle
 from .style import COLUMN_WIDTH, _axes_for, _format_length, _series_styles, _styled, new_figure
 
 
 def _angle_line(alpha: np.ndarray) -> np.ndarray:
     """``alpha`` wrapped into ``(-pi, pi]``, with a gap (NaN) where it wraps, for plotting."""
-    from ..motion import wrap_angle
 
     wrapped = np.array(wrap_angle(alpha), dtype=np.float64)
     jumps = np.flatnonzero(np.abs(np.diff(wrapped)) > np.pi)
@@ -141,7 +142,6 @@ def estimates_figure(observation, ax=None):
     """
     from matplotlib.patches import Patch
 
-    from ..metrics import detection_time
 
     t, d_true, a_true = _truth(observation)
     sc = observation.scenario

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from ..motion import wrap_angle
 from .style import (
     COLUMN_WIDTH,
     _axes_for,
@@ -32,7 +33,6 @@ MAX_PAIR_PANELS = 6
 
 def _pair_is_image(pair, ob, result) -> bool:
     """Whether a search pair is a proved symmetry's image of its ``X1``, inside that symmetry's interval."""
-    from ..motion import wrap_angle
 
     s = result.settings
     for proved in (p for p in ob.pairs if p.kind == "symmetry"):
@@ -319,7 +319,6 @@ def indistinguishable_figure(result, ax=None):
     """
     from matplotlib.ticker import MaxNLocator, MultipleLocator
 
-    from ..motion import wrap_angle
 
     cases = indistinguishable_cases(result)
     p = result.scenario.params

@@ -7,6 +7,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from ..observe import run_metrics
 from .style import INIT_STYLES, PAGE_WIDTH, _axes_for, _nested_widths, _styled, new_figure
 
 
@@ -191,7 +192,6 @@ def final_walls(observation) -> list[dict]:
         the foot of the estimated perpendicular from the final centre) and
         ``ends`` (``true``, ``mirror`` or ``none``, as in Table II).
     """
-    from ..observe import run_metrics
 
     tr = observation.simulation.trajectory
     series = [(n, name, run, i) for n, (name, run) in enumerate(observation.runs.items())

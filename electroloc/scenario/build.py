@@ -19,7 +19,8 @@ import numpy as np
 
 from ..csvio import csv_head, parse_floats
 from ..errors import ElectrolocError, ParameterError, ScenarioError, exception_text, shown
-from ..files import MAGIC_BYTES, read_bounded, refuse_compressed
+from ..files import MAGIC_BYTES, not_regular, read_bounded, refuse_compressed
+from ..plugins import load_observer, load_sensor
 from ..sensor import PHYSICAL, Response, check_params
 from .calibration import apply_calibration
 from .model import (
@@ -35,7 +36,7 @@ from .model import (
     TruthSpec,
 )
 from .quantities import UNITS
-from .schema import BLOCKS, CONFIG_TOP, WORLD_KEYS, Key, Reader, block, number, string
+from .schema import BLOCKS, CONFIG_TOP, WORLD_KEYS, Key, Reader, _kind, block, number, string
 from .yamlio import load_yaml
 
 __all__ = ["DEFAULT_NOISE", "DEFAULT_P0", "DEFAULT_Q", "DEFAULT_THRESHOLD", "MAX_SAMPLES", "config_sensors",
@@ -237,12 +238,10 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
     ``calibrating`` (configurations only) names the sensor being calibrated:
     the observers are then not read.
     """
-    from ..plugins import load_sensor
 
     if data is None:
         raise ScenarioError(file, None, "the file is empty")
     if not isinstance(data, Mapping):
-        from .schema import _kind
 
         raise ScenarioError(file, None, f"must be a YAML mapping of keys to values, got {_kind(data)}")
     raw = copy.deepcopy(dict(data))
@@ -702,7 +701,6 @@ def resolve_input_file(file: str, key: str, base: Path, name: Any, what: str = "
     if root != path and root not in path.parents:
         raise ScenarioError(file, key, f"'{name[:60]}' lies outside the scenario's folder {root}; copy it there")
     if not path.is_file():
-        from ..files import not_regular
 
         kind = not_regular(path)
         if kind is not None:
@@ -793,7 +791,6 @@ def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool) -> 
 
 def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odometry, world,
               input_files) -> ObserverSpec:
-    from ..plugins import load_observer
 
     r = Reader(file, entry, f"observers[{i}]")
     keys = block("observer")

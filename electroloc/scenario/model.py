@@ -19,7 +19,8 @@ from typing import Any
 import numpy as np
 
 from ..errors import ScenarioError
-from ..sensor import Response
+from ..plugins import load_sensor
+from ..sensor import Response, ResponseBound
 
 __all__ = [
     "Convergence", "Detection", "Inputs", "LogFormat", "ObservabilitySettings", "ObserverSpec", "Odometry",
@@ -239,8 +240,6 @@ class ObserverSpec:
         With ``free_value`` ``truth`` or ``given``, the response's offsets
         are set so that the observer's far-field values are those.
         """
-        from ..plugins import load_sensor
-        from ..sensor import Response, ResponseBound
 
         bound = load_sensor(self.sensor).bind(self.params)
         response = self.response or Response.identity(len(bound.channels))

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from ..errors import ScenarioError
+from ..files import read_bounded
 
 __all__ = ["MAX_BYTES", "MAX_DEPTH", "MAX_DIGITS", "MAX_NODES", "load_yaml", "parse_yaml"]
 
@@ -185,7 +186,6 @@ def load_yaml(path: str | Path, what: str = "file") -> Any:
         Not found, not a regular file (a FIFO would block), larger than :data:`MAX_BYTES`, not UTF-8, or
         refused by :func:`parse_yaml`.
     """
-    from ..files import read_bounded
 
     file = str(path)
     raw = read_bounded(path, MAX_BYTES, what)
