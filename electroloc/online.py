@@ -44,7 +44,7 @@ from .estimate import detection_rule, early_detection_line, observer_filter, ste
 from .logdata import GAP_FACTOR
 from .motion import StepInputs, wrap_angle
 from .observers.base import NEVER, FilterLoop
-from .scenario import ObserverSpec, Scenario
+from .scenario import ObserverSpec, Scenario, load_config
 
 __all__ = ["OnlineEstimate", "OnlineEstimator"]
 
@@ -161,7 +161,6 @@ class OnlineEstimator:
     def __init__(self, config: Scenario | str | os.PathLike[str], observer: str | None = None,
                  initial: int | None = None, *, batch: bool = False, free_values: Any = None):
         if isinstance(config, (str, os.PathLike)):
-            from .scenario import load_config
 
             config = load_config(os.fspath(config))
         elif not isinstance(config, Scenario):

@@ -35,6 +35,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from .motion import wrap_angle
+from .sensor import symbols
 
 if TYPE_CHECKING:  # pragma: no cover
     import sympy
@@ -195,7 +196,6 @@ def find_symmetries(model: SensorModel, divisions: int = DIVISIONS) -> tuple[Sym
     """
     import sympy as sp
 
-    from .sensor import symbols
 
     cached = _CACHE.get(model)
     if cached is not None and divisions == DIVISIONS:

@@ -30,7 +30,10 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .errors import ElectrolocError
+from .errors import DomainError, ElectrolocError, ParameterError
+from .plugins import load_sensor
+from .sensor import PHYSICAL_KEYS
+from .simulate import simulate
 
 if TYPE_CHECKING:
     from numpy.typing import ArrayLike
@@ -134,7 +137,6 @@ class ErrorMap:
 
 
 def _bound(name: str, params: Mapping[str, Any]):
-    from .plugins import load_sensor
 
     model = load_sensor(name)
     own = {k: v for k, v in params.items() if k in {s.key for s in model.own_parameters()}}
@@ -145,9 +147,6 @@ def _bound(name: str, params: Mapping[str, Any]):
 
 def _check_known(params: Mapping[str, Any], *names: str) -> None:
     """Refuse a parameter that none of the models ``names`` reads (a misspelt key must not be ignored)."""
-    from .errors import ParameterError
-    from .plugins import load_sensor
-    from .sensor import PHYSICAL_KEYS
 
     known = set(PHYSICAL_KEYS)
     for name in names:
@@ -262,7 +261,6 @@ class TrajectoryErrors:
 
 def error_along(scenario, sensor: str, model: str, reference: str, trajectory=None) -> TrajectoryErrors:
     """The error of ``model`` against ``reference`` along ``scenario``'s true trajectory, in noise sigmas."""
-    from .simulate import simulate
 
     if trajectory is None:
         trajectory = simulate(scenario).trajectory
@@ -278,7 +276,6 @@ def error_along(scenario, sensor: str, model: str, reference: str, trajectory=No
         margin = np.asarray(bound.margin(d, a))
         if not np.all(margin > 0):
             k = int(np.flatnonzero(~(margin > 0))[0])
-            from .errors import DomainError
 
             raise DomainError(f"{scenario.path}: the trajectory leaves the domain of '{name}' at t = "
                               f"{trajectory.t[k]:.4g} s: {bound.domain_reason()}")

@@ -11,8 +11,12 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..errors import ScenarioError
+from ..errors import ScenarioError, shown
 from ..motion import StepInputs, Trajectory, wrap_angle
+from ..plugins import load_sensor
+from ..scenario import as_scenario
+from ..scenario.schema import block
+from ..simulate import simulate
 from ..symmetry import Symmetry, find_symmetries, zero_runs
 from .fisher import FisherResult, fisher_along
 from .lie import LieMatrix, RankResult, check_alpha_dependence, exact_rank, input_derivatives, lie_matrix, rank_along
@@ -183,8 +187,6 @@ def settings_for(scenario: Scenario, order: int | None = None) -> ObservabilityS
         grow several-fold per order; order 4 takes about a minute to build,
         order 5 several, order 8 hours).
     """
-    from ..errors import shown
-    from ..scenario.schema import block
 
     settings = scenario.observability
     if order is None:
@@ -214,7 +216,6 @@ def analyse_observer(scenario: Scenario, settings: ObservabilitySettings, trajec
     -------
     ObserverObservability
     """
-    from ..plugins import load_sensor
 
     model = load_sensor(observer.sensor)
     symbolic = model.supports("symbolic")
@@ -317,14 +318,12 @@ def analyse(
     DomainError
         The trajectory leaves a sensor's validity domain.
     """
-    from ..scenario import as_scenario
 
     scenario = as_scenario(scenario)
     settings = settings_for(scenario, order)
     if not scenario.observers:
         raise ScenarioError(scenario.path, "observers", "the observability analysis needs at least one observer")
     if trajectory is None:
-        from ..simulate import simulate
 
         trajectory = simulate(scenario).trajectory
     # The analysis depends on the sensor, not on the filter: two observers on

@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from ..errors import PluginError, ScenarioError
+from ..sensor import symbols
 from ..symmetry import INPUTS, input_symbols, locomotion_field
 
 if TYPE_CHECKING:  # pragma: no cover
@@ -95,7 +96,6 @@ def derivative_symbol(name: str, k: int) -> sympy.Symbol:
     """The symbol of the ``k``-th time derivative of input ``name`` (``k = 0``: the input)."""
     import sympy as sp
 
-    from ..sensor import symbols
 
     if k == 0:
         return input_symbols(symbols())[name]
@@ -121,7 +121,6 @@ def require_symbolic(model: SensorModel, what: str) -> None:
 
 def check_alpha_dependence(model: SensorModel) -> None:
     """Raise :class:`PluginError` unless some channel of ``model`` depends on ``alpha``."""
-    from ..sensor import symbols
 
     require_symbolic(model, "the Lie-derivative rank")
 
@@ -156,7 +155,6 @@ def lie_matrix(model: SensorModel, order: int) -> LieMatrix:
     """
     import sympy as sp
 
-    from ..sensor import symbols
 
     if isinstance(order, bool) or not isinstance(order, (int, np.integer)) or order < 1:
         raise ScenarioError(None, "observability.order", f"must be an integer >= 1, got {order!r}")
@@ -248,7 +246,6 @@ def exact_rank(lie: LieMatrix, alpha_multiple_of_pi: int) -> int:
     """
     import sympy as sp
 
-    from ..sensor import symbols
 
     key = int(alpha_multiple_of_pi)
     if key in lie._exact:
