@@ -51,7 +51,6 @@ from typing import Any
 
 from .errors import OutputError
 from .interrupts import Interrupted, shielded
-from .provenance import InputFile, identity, run_record, snapshots, utc_now, write_run_record
 
 try:  # POSIX; elsewhere runs are not locked against each other
     import fcntl
@@ -410,6 +409,8 @@ class OutputClaim:
         ------
         OutputError
         """
+        # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
+        from .provenance import InputFile, identity
 
         items = [i if isinstance(i, InputFile) else InputFile(i) for i in inputs]
         for item in items:  # before anything reads it: the record must hold what the run read
@@ -426,6 +427,8 @@ class OutputClaim:
         ------
         OutputError
         """
+        # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
+        from .provenance import snapshots
 
         self.snapshots = snapshots([*self.snapshots, *inputs], self.seen)
         self.check_inputs()
@@ -440,6 +443,8 @@ class OutputClaim:
         ------
         OutputError
         """
+        # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
+        from .provenance import snapshots
 
         self.pending = [i for i in self.pending if os.fspath(i.path) != os.fspath(snap.input.path)]
         self.snapshots = snapshots([*self.snapshots, snap])
@@ -491,6 +496,8 @@ class OutputClaim:
             A termination signal arrived. With ``published`` set, it
             arrived during the final swap, which was completed.
         """
+        # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
+        from .provenance import run_record, write_run_record
 
         out, target = self.out, self.target
         try:
@@ -605,6 +612,8 @@ def claim_output(
     OutputError
         See :func:`check_out_dir`; another run holds the lock; an input lies inside ``out``.
     """
+    # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
+    from .provenance import utc_now
 
     report = report or (lambda line: None)
     out = check_out_dir(out, force)
