@@ -15,6 +15,7 @@ import numpy as np
 
 from .errors import ElectrolocError, shown
 from .estimate import (
+    TABLE2_COLUMNS,
     Estimation,
     ObserverRun,
     build_filter,
@@ -167,6 +168,6 @@ def estimates_table(observation) -> object:
 
 
 __all__ = [
-    "Observation", "ObserverRun", "build_filter", "check_observer_names", "detection_start",
+    "TABLE2_COLUMNS", "Observation", "ObserverRun", "build_filter", "check_observer_names", "detection_start",
     "estimates_table", "estimates_table_of", "observe", "run_metrics", "table2", "table2_markdown",
 ]

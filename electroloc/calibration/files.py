@@ -6,13 +6,16 @@ so the file format belongs to the world layer, below the fit
 """
 
 from ..scenario.calibration import (
+    CALIBRATION_PARAMETERS,
     FORMAT_VERSION,
+    PHYSICAL_FIT,
     READ_VERSIONS,
+    Calibration,
     apply_calibration,
     calibration_text,
     read_calibration,
     write_calibration,
 )
 
-__all__ = ["FORMAT_VERSION", "READ_VERSIONS", "apply_calibration", "calibration_text", "read_calibration",
-           "write_calibration"]
+__all__ = ["CALIBRATION_PARAMETERS", "FORMAT_VERSION", "PHYSICAL_FIT", "READ_VERSIONS", "Calibration",
+           "apply_calibration", "calibration_text", "read_calibration", "write_calibration"]
