@@ -409,6 +409,7 @@ class OutputClaim:
         ------
         OutputError
         """
+        # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
         from .provenance import InputFile, identity
 
         items = [i if isinstance(i, InputFile) else InputFile(i) for i in inputs]
@@ -426,6 +427,7 @@ class OutputClaim:
         ------
         OutputError
         """
+        # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
         from .provenance import snapshots
 
         self.snapshots = snapshots([*self.snapshots, *inputs], self.seen)
@@ -441,6 +443,7 @@ class OutputClaim:
         ------
         OutputError
         """
+        # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
         from .provenance import snapshots
 
         self.pending = [i for i in self.pending if os.fspath(i.path) != os.fspath(snap.input.path)]
@@ -493,6 +496,7 @@ class OutputClaim:
             A termination signal arrived. With ``published`` set, it
             arrived during the final swap, which was completed.
         """
+        # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
         from .provenance import run_record, write_run_record
 
         out, target = self.out, self.target
@@ -608,6 +612,7 @@ def claim_output(
     OutputError
         See :func:`check_out_dir`; another run holds the lock; an input lies inside ``out``.
     """
+    # start-up: `electroloc --help` imports publish (through outputs); provenance is needed only once a run writes
     from .provenance import utc_now
 
     report = report or (lambda line: None)

@@ -17,8 +17,12 @@ from typing import Any
 
 import numpy as np
 
+from ..csvio import csv_head, parse_floats
 from ..errors import ElectrolocError, ParameterError, ScenarioError, exception_text, shown
+from ..files import MAGIC_BYTES, not_regular, read_bounded, refuse_compressed
+from ..plugins import load_observer, load_sensor
 from ..sensor import PHYSICAL, Response, check_params
+from .calibration import apply_calibration
 from .model import (
     Convergence,
     Detection,
@@ -32,7 +36,7 @@ from .model import (
     TruthSpec,
 )
 from .quantities import UNITS
-from .schema import BLOCKS, CONFIG_TOP, WORLD_KEYS, Key, Reader, block, number, string
+from .schema import BLOCKS, CONFIG_TOP, WORLD_KEYS, Key, Reader, _kind, block, number, string
 from .yamlio import load_yaml
 
 __all__ = ["DEFAULT_NOISE", "DEFAULT_P0", "DEFAULT_Q", "DEFAULT_THRESHOLD", "MAX_SAMPLES", "config_sensors",
@@ -234,12 +238,10 @@ def from_mapping(data: Any, file: str, base: Path, kind: str = "scenario", calib
     ``calibrating`` (configurations only) names the sensor being calibrated:
     the observers are then not read.
     """
-    from ..plugins import load_sensor
 
     if data is None:
         raise ScenarioError(file, None, "the file is empty")
     if not isinstance(data, Mapping):
-        from .schema import _kind
 
         raise ScenarioError(file, None, f"must be a YAML mapping of keys to values, got {_kind(data)}")
     raw = copy.deepcopy(dict(data))
@@ -699,7 +701,6 @@ def resolve_input_file(file: str, key: str, base: Path, name: Any, what: str = "
     if root != path and root not in path.parents:
         raise ScenarioError(file, key, f"'{name[:60]}' lies outside the scenario's folder {root}; copy it there")
     if not path.is_file():
-        from ..files import not_regular
 
         kind = not_regular(path)
         if kind is not None:
@@ -711,8 +712,6 @@ def resolve_input_file(file: str, key: str, base: Path, name: Any, what: str = "
 def _inputs_from_csv(file: str, key: str, base: Path, name: Any, duration: float) -> tuple[Inputs, str]:
     path = resolve_input_file(file, key, base, name)
     shown_name = name[:60]
-    from ..files import MAGIC_BYTES, read_bounded, refuse_compressed
-    from ..logs import csv_head
 
     def refused(_file: str, at: str | None, reason: str) -> ScenarioError:
         return ScenarioError(file, key, f"'{shown_name}': {at + ': ' if at else ''}{reason}")
@@ -742,8 +741,6 @@ def _inputs_from_csv(file: str, key: str, base: Path, name: Any, duration: float
         raise ScenarioError(file, key, f"'{shown_name}' must have columns t, V, psi_dot; got {got}")
     text = table.apply(lambda col: col.str.strip())
     empty = ((text == "") | (text.apply(lambda col: col.str.lower()) == "nan")).to_numpy()
-    from ..logs import parse_floats
-
     arr = np.column_stack([parse_floats(text[c].where(text[c] != "", "nan").to_numpy(dtype=object))
                            for c in table.columns])
     if (np.isnan(arr) & ~empty).any():
@@ -794,8 +791,6 @@ def _matrix(file: str, key: str, value: Any, size: int, *, covariance: bool) -> 
 
 def _observer(file, base, i, entry, model, noise, params, sensor_parameters, odometry, world,
               input_files) -> ObserverSpec:
-    from ..calibration import apply_calibration
-    from ..plugins import load_observer
 
     r = Reader(file, entry, f"observers[{i}]")
     keys = block("observer")
