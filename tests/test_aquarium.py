@@ -50,6 +50,7 @@ def test_the_logs_are_what_simulate_writes(simulated):
     _same_table(simulated / "calibration-run" / "log-two-spheres.csv", EXAMPLE / "calibration-log.csv")
 
 
+@pytest.mark.slow
 def test_the_calibration_is_what_calibrate_writes(tmp_path):
     _run("calibrate", EXAMPLE / "calibration-log.csv", "--config", EXAMPLE / "config.yaml", "--sensor", "two-spheres",
          "--out", tmp_path / "cal")
@@ -71,6 +72,7 @@ def test_the_calibration_is_what_calibrate_writes(tmp_path):
     assert abs(joint["value"] - truth) <= 2 * joint["standard_error"] and joint["standard_error"] < 1.5e-8
 
 
+@pytest.mark.slow
 def test_estimate_calibrated_detects_near_two_metres_uncalibrated_at_once(tmp_path):
     folder = tmp_path / "example"
     shutil.copytree(EXAMPLE, folder)

@@ -116,6 +116,7 @@ def test_a_correlated_but_identifiable_fit_converges(files):
     assert np.all(np.abs(z) < 4) and 0.4 < np.std(z) < 1.8
 
 
+@pytest.mark.slow
 def test_on_exact_physics_eq6_absorbs_its_wall_error_in_the_gain(monkeypatch, tmp_path, files):
     """Calibrating eq. (6) on data from the multipole solution (a tiny table).
 
@@ -205,6 +206,7 @@ def test_a_fit_that_does_not_converge_is_refused_with_the_reason(files, monkeypa
         calibrate(log, cfg, "two-spheres", ("gain", "offset"))
 
 
+@pytest.mark.slow
 def test_other_refusals(files, monkeypatch, tmp_path):
     sc, cfg = files
     log = electroloc.simulate(sc).log("two-spheres")
@@ -219,6 +221,7 @@ def test_other_refusals(files, monkeypatch, tmp_path):
 
 
 # ------------------------------------------------------- the file and the CLI
+@pytest.mark.slow
 def test_calibrate_writes_the_file_that_estimate_applies(files, tmp_path):
     sc, _ = files
     log_path = write_log(electroloc.simulate(sc).log("two-spheres"), tmp_path / "calibration-log")
@@ -327,6 +330,7 @@ def test_calibrate_refuses_a_log_without_truth_with_exit_2(files, tmp_path):
 
 
 # ------------------------------------------------------- the file reads back
+@pytest.mark.slow
 def test_every_string_the_file_holds_reads_back_as_written(files, tmp_path):
     """A digest beginning '0b' (1 log in 256) or made of digits and one 'e' is a string, not a number."""
     from hypothesis import HealthCheck, given, settings

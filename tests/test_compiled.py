@@ -56,6 +56,7 @@ def assert_bit_identical(a: list, b: list) -> None:
         assert x.tobytes() == y.tobytes()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["two-spheres", "four-hemispheres"])
 def test_a_warm_cache_gives_bit_identical_results(cache, name):
     cold = fresh(name)
@@ -80,6 +81,7 @@ def _run(code: str, env: dict) -> str:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, env=env).stdout
 
 
+@pytest.mark.slow
 def test_a_warm_observe_does_not_import_sympy(tmp_path):
     env = dict(os.environ, ELECTROLOC_CACHE_DIR=str(tmp_path / "cache"))
     outs = []
@@ -153,6 +155,7 @@ CORRUPTIONS = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("kind", sorted(CORRUPTIONS))
 def test_a_stale_or_corrupt_entry_is_rebuilt_never_trusted(cache, kind):
     cold = fresh("four-hemispheres")

@@ -20,6 +20,7 @@ def test_chi2_bounds_match_closed_form_for_two_dof():
     assert upper == pytest.approx(-2 * math.log(0.025), rel=1e-12)
 
 
+@pytest.mark.slow
 def test_chi2_ppf_equals_scipy_stats_to_1e_12():
     # The bounds' degrees of freedom run from 2 (one run, NEES) to 3e5
     # (10^5 runs of a 3-channel NIS); scipy.stats is the reference here only.

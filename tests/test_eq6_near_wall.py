@@ -32,12 +32,14 @@ def relative_errors(gap_R: float, alpha_deg: float) -> tuple[float, float, float
     return wall, m[1] / exact.dI_front - 1, m[2] / exact.dI_rear - 1
 
 
+@pytest.mark.slow
 def test_the_worst_near_wall_state_is_parallel_to_the_wall_at_the_smallest_gap():
     wall, front, rear = relative_errors(0.25, 90.0)
     assert wall == pytest.approx(0.3067, abs=5e-4)
     assert front == pytest.approx(0.5883, abs=5e-4) and rear == pytest.approx(0.5883, abs=5e-4)
 
 
+@pytest.mark.slow
 def test_the_mildest_near_wall_state_is_head_on_at_one_radius():
     wall, _, _ = relative_errors(1.0, 0.0)
     assert wall == pytest.approx(0.01248, abs=5e-5)

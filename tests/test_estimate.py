@@ -72,6 +72,7 @@ def test_estimate_on_a_simulated_log_is_observe(run):
     assert len(estimated.metrics_frame()) == 2
 
 
+@pytest.mark.slow
 def test_estimate_writes_estimates_metrics_errors_and_the_figure(run, tmp_path):
     sc, _ = run
     log_path = write_log(electroloc.simulate(sc).log("four-hemispheres"), tmp_path / "log")

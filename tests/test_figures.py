@@ -84,6 +84,7 @@ def _four_hemispheres_log(tmp_path):
 
 
 # ------------------------------------------------------------------ paths
+@pytest.mark.slow
 def test_paths_are_laid_out(diagonal):
     for fig in (plotting.path_figure(diagonal), plotting.paths_figure([diagonal, diagonal])):
         assert_laid_out(fig)
@@ -98,6 +99,7 @@ def _estimate_lines(ax, name):
     return [ln for ln in ax.get_lines() if ln.get_label().startswith(name)]
 
 
+@pytest.mark.slow
 def test_estimates_are_laid_out_and_no_run_sets_the_range(observation):
     fig = plotting.estimates_figure(observation)
     assert_laid_out(fig)
@@ -105,6 +107,7 @@ def test_estimates_are_laid_out_and_no_run_sets_the_range(observation):
         assert range_hogs(ax) == []
 
 
+@pytest.mark.slow
 def test_an_observer_off_the_scale_gets_its_own_panel(aquarium):
     """The uncalibrated observer (about 45 m) is drawn apart: the calibrated one and the truth fill their panel."""
     fig = plotting.estimates_figure(aquarium)
@@ -156,6 +159,7 @@ def analysis():
     return analyse(override(load_scenario(SCENARIOS / "perpendicular.yaml"), {"dt": 0.02}))
 
 
+@pytest.mark.slow
 def test_observability_figures_are_laid_out(analysis):
     # No range check: O_fk,1's infinite bound and zero sigma_min are drawn flat on the ceiling and floor.
     assert_laid_out(plotting.observability_figure(analysis))
@@ -163,6 +167,7 @@ def test_observability_figures_are_laid_out(analysis):
 
 
 # ------------------------------------------------------------------ Monte Carlo
+@pytest.mark.slow
 def test_monte_carlo_figures_are_laid_out(diagonal):
     study = mc.monte_carlo(diagonal, 4)
     for fig in (plotting.rmse_figure(study), plotting.anees_figure(study)):
@@ -172,6 +177,7 @@ def test_monte_carlo_figures_are_laid_out(diagonal):
 
 
 # ------------------------------------------------------------------ calibration
+@pytest.mark.slow
 def test_the_aquarium_calibration_is_laid_out():
     """The log axis of distance spans less than a decade: its minor labels must not overlap."""
     cfg = load_config(AQUARIUM / "config.yaml", sensor="two-spheres")
@@ -181,6 +187,7 @@ def test_the_aquarium_calibration_is_laid_out():
     assert channel_names_missing(fig, ("I",)) == []
 
 
+@pytest.mark.slow
 def test_calibration_labels_name_the_csv_channels(tmp_path):
     log, sc = _four_hemispheres_log(tmp_path)
     cal = calibrate(log, sc, "four-hemispheres", ("gain", "offset"))
@@ -198,6 +205,7 @@ def exact(monkeypatch, tmp_path):
     use_exact_cache(monkeypatch, tmp_path)
 
 
+@pytest.mark.slow
 def test_the_error_map_is_laid_out_and_names_the_channels(exact):
     emap = error_map("four-hemispheres", "four-hemispheres-exact", {**PHYS, **TINY}, {c: 1e-8 for c in FOUR},
                      tuple(np.geomspace(1.0, 80.0, 12)), tuple(np.linspace(0.0, 180.0, 13)))
@@ -210,6 +218,7 @@ def test_the_error_map_is_laid_out_and_names_the_channels(exact):
     assert labels and not [t for t in labels if "^{0}" in t or "10^" in t and t.startswith(("−", "-"))]
 
 
+@pytest.mark.slow
 def test_a_one_channel_error_map_keeps_its_title_on_the_figure():
     """One channel is a column wide: the long title wraps rather than run off it."""
     emap = error_map("two-spheres", "point-charge", PHYS, {"I": 1e-10}, tuple(np.geomspace(0.5, 80.0, 10)),
@@ -220,6 +229,7 @@ def test_a_one_channel_error_map_keeps_its_title_on_the_figure():
     assert channel_names_missing(fig, ("I",)) == []
 
 
+@pytest.mark.slow
 def test_the_errors_along_a_run_are_laid_out_and_name_the_channels(exact, tmp_path):
     path = tmp_path / "along.yaml"
     path.write_text("name: diagonal-exact\nduration: 3.0\ndt: 0.1\nstate: {d: 2.0, alpha: 0.5}\ninputs: {V: 0.3}\n"
@@ -236,6 +246,7 @@ def test_the_errors_along_a_run_are_laid_out_and_name_the_channels(exact, tmp_pa
 
 
 # ------------------------------------------------------------------ sweeps
+@pytest.mark.slow
 def test_sweep_figures_are_laid_out():
     from test_sweep import _synthetic
 

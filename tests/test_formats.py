@@ -59,6 +59,7 @@ def test_unknown_format_is_refused(tmp_path):
         write_table(_frame(), tmp_path / "x", "xlsx")
 
 
+@pytest.mark.slow
 def test_simulate_parquet_holds_the_csv_values(tmp_path):
     pytest.importorskip("pyarrow")
     assert _run("simulate", SCENARIOS / "perpendicular.yaml", "--out", tmp_path / "csv").exit_code == 0
@@ -76,6 +77,7 @@ def test_simulate_parquet_holds_the_csv_values(tmp_path):
         np.testing.assert_allclose(pq.to_numpy(), csv.to_numpy(), rtol=1e-11, atol=1e-300)
 
 
+@pytest.mark.slow
 def test_observe_keep_runs_parquet(tmp_path):
     pytest.importorskip("pyarrow")
     args = ["observe", EKF_VS_UKF, "--runs", "2", "--keep-runs", "--observer", "EKF2"]

@@ -286,6 +286,7 @@ def run_command(kind: str, path: Path, folder: Path, extra: list[str] | None = N
 
 
 # -------------------------------------------------------------------- tests
+@pytest.mark.slow
 @fuzz_settings(40)
 @given(data=mutated(scenarios()), kind=st.sampled_from(COMMANDS))
 def test_commands_on_generated_scenarios(tmp_path_factory, data, kind):
@@ -299,6 +300,7 @@ def test_commands_on_generated_scenarios(tmp_path_factory, data, kind):
     check_outcome(result, out, kind, data.get("name") if isinstance(data, dict) else None, folder)
 
 
+@pytest.mark.slow
 @fuzz_settings(24)
 @given(data=scenarios(), kind=st.sampled_from(("observe", "montecarlo")))
 def test_observers_on_valid_generated_scenarios(tmp_path_factory, data, kind):
@@ -359,6 +361,7 @@ def recorded(tmp_path_factory):
 CELLS = st.sampled_from(["", "nan", "inf", "-inf", "1e400", "x", "1e-320", "0", "-1", "9" * 400, "\x00", '"', "1,2"])
 
 
+@pytest.mark.slow
 @fuzz_settings(40, seconds=15.0)
 @given(edits=st.lists(st.tuples(st.integers(0, 60), st.integers(0, 5), CELLS), max_size=4),
        drop=st.integers(0, 40), header=st.booleans())
@@ -392,6 +395,7 @@ OPTION_CASES = [(command, option, value) for command, options in OPTIONS.items()
                 for option, values in options.items() for value in values]
 
 
+@pytest.mark.slow
 @fuzz_settings(16, seconds=30.0)
 @given(case=st.sampled_from(OPTION_CASES), keep=st.booleans(), extra=st.sampled_from([[], ["--runs", "2"]]))
 def test_options(tmp_path_factory, case, keep, extra):

@@ -130,6 +130,7 @@ def test_monte_carlo_memory_counts_keep_runs_and_every_scenario(tmp_path):
     assert "(ELECTROLOC_MEMORY)" in line
 
 
+@pytest.mark.slow
 def test_an_address_space_limit_is_respected(tmp_path):
     """RLIMIT_AS (ulimit -v) caps what is available: refused in one line, not killed."""
     import resource
@@ -214,6 +215,7 @@ def test_hostile_values_give_one_line(tmp_path, case):
     assert len(line) < 400
 
 
+@pytest.mark.slow
 def test_a_ukf_alpha_inside_its_documented_range_runs(tmp_path):
     """The documented lower end, 1e-4, and the value the literature suggests, 1e-3.
 
@@ -292,6 +294,7 @@ def _mc(tmp_path: Path, data: dict, runs: int = 4):
     return res, pd.read_csv(out / "table2_mc.csv"), pd.read_csv(out / "perpendicular" / "consistency.csv")
 
 
+@pytest.mark.slow
 def test_monte_carlo_where_no_run_ever_detects_the_wall(tmp_path):
     from electroloc import plotting
     from electroloc.montecarlo import monte_carlo
@@ -308,6 +311,7 @@ def test_monte_carlo_where_no_run_ever_detects_the_wall(tmp_path):
     assert scales == {"linear"}  # no live run: nothing to put on a log axis
 
 
+@pytest.mark.slow
 def test_monte_carlo_with_a_channel_without_noise(tmp_path):
     observers = copy.deepcopy(shipped()["observers"])
     observers[0]["R"] = [1e-16]
@@ -320,6 +324,7 @@ def test_monte_carlo_with_a_channel_without_noise(tmp_path):
     assert "no posterior Cramer-Rao bound" in res.stderr
 
 
+@pytest.mark.slow
 def test_monte_carlo_with_one_channel_far_quieter_than_the_others(tmp_path):
     observers = copy.deepcopy(shipped()["observers"])
     observers[1]["R"] = [1e-16, 1e-16, 1e-16]
@@ -449,6 +454,7 @@ def hostile_plugins(monkeypatch, tmp_path):
         sys.modules.pop(name, None)
 
 
+@pytest.mark.slow
 def test_broken_plugins_are_listed_and_never_take_the_host_down(hostile_plugins):
     res = run("sensors", "--check")
     assert res.exit_code == 0, res.output[-3000:]
@@ -473,6 +479,7 @@ def test_broken_plugins_are_listed_and_never_take_the_host_down(hostile_plugins)
     assert status("no-limit").startswith("BROKEN:") and "far-field" in status("no-limit")
 
 
+@pytest.mark.slow
 def test_a_scenario_survives_broken_plugins_and_names_the_one_it_uses(hostile_plugins, tmp_path):
     observers = copy.deepcopy(shipped()["observers"])
     out = tmp_path / "out"
@@ -522,6 +529,7 @@ def test_yaml_1_1_numbers_are_not_read_silently(tmp_path, text, fragment):
     refused(run("simulate", write(tmp_path, body + text), "--out", tmp_path / "o"), fragment, out=tmp_path / "o")
 
 
+@pytest.mark.slow
 def test_filter_options_take_numbers_as_every_key_does(tmp_path):
     ukf = {**shipped()["observers"][1], "filter": "ukf"}
     for alpha in (1e-3, "1e-3", "0.5"):
@@ -532,6 +540,7 @@ def test_filter_options_take_numbers_as_every_key_does(tmp_path):
                 tmp_path / "o2"), "options: alpha: must be a number, got the string 'small'")
 
 
+@pytest.mark.slow
 def test_runs_1_gives_run_0_the_digits_of_runs_n(tmp_path):
     """Run 0's estimates at every sample, full float64 (Parquet), are identical with --runs 1 and --runs 3."""
     pytest.importorskip("pyarrow")

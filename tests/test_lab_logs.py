@@ -144,6 +144,7 @@ def same_estimates(out: Path, reference: Path) -> None:
 
 
 # ----------------------------------------------------------- the lab's file, with only a log: block
+@pytest.mark.slow
 def test_a_lab_log_gives_the_estimates_of_the_si_log_through_the_cli(bench, si_results, tmp_path):
     _, _, _, lab = bench
     out = tmp_path / "lab"
@@ -153,6 +154,7 @@ def test_a_lab_log_gives_the_estimates_of_the_si_log_through_the_cli(bench, si_r
     same_estimates(out, si_results)
 
 
+@pytest.mark.slow
 def test_a_lab_log_gives_the_calibration_of_the_si_log_and_calibrate_infers_the_sensor(tmp_path):
     frame = si_frame("calibration-log.csv")
     si, lab = write_si(frame, tmp_path / "si.csv"), write_lab(frame, tmp_path / "lab.csv")
@@ -184,6 +186,7 @@ def test_the_api_reads_a_lab_log_through_the_same_path(bench, tmp_path):
     assert log_size(lab, cfg.log_format).cells == len(lab.read_text().splitlines()) * 6
 
 
+@pytest.mark.slow
 def test_iso_timestamps_are_read_as_seconds_from_the_first_sample(bench, si_results, tmp_path):
     _, frame, si, _ = bench
     start = pd.Timestamp("2026-05-01T09:59:59.5")

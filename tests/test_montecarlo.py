@@ -24,6 +24,7 @@ def sim():
     return simulate(load_scenario(EKF_VS_UKF))
 
 
+@pytest.mark.slow
 def test_run_i_of_a_batch_equals_a_single_run_fed_the_same_noise_stream(sim):
     sc = sim.scenario
     study = mc.monte_carlo(sim, 4, keep_runs=True)
@@ -45,6 +46,7 @@ def test_run_i_of_a_batch_equals_a_single_run_fed_the_same_noise_stream(sim):
             assert run.result.x.shape == (T, 4, 2)
 
 
+@pytest.mark.slow
 def test_run_i_does_not_change_when_n_grows(sim):
     small = mc.montecarlo_table(mc.monte_carlo(sim, 3))
     large = mc.montecarlo_table(mc.monte_carlo(sim, 7))
@@ -62,6 +64,7 @@ def test_noise_realisations_are_the_sensor_streams():
     assert not np.allclose(y[:, 0, :], y[:, 2, :])
 
 
+@pytest.mark.slow
 def test_table2_mc_golden(sim, golden):
     study = mc.monte_carlo(sim, 20)
     table = mc.table2_mc([study])
@@ -92,6 +95,7 @@ def test_monte_carlo_rejects_a_bad_run_count(sim, bad):
 
 
 # ------------------------------------------------------------------ the CLI
+@pytest.mark.slow
 def test_observe_runs_writes_outputs_byte_identically(tmp_path):
     runner = CliRunner()
     outs = []
@@ -113,6 +117,7 @@ def test_observe_runs_writes_outputs_byte_identically(tmp_path):
     assert len(table) == 6 * 4
 
 
+@pytest.mark.slow
 def test_observe_keep_runs_writes_every_run(tmp_path):
     out = tmp_path / "k"
     result = CliRunner().invoke(main, ["observe", str(EKF_VS_UKF), "--runs", "2", "--keep-runs",
@@ -143,6 +148,7 @@ def test_keep_runs_without_runs_is_an_error(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_pcrb_is_the_experiments_bound_not_the_filters_model(tmp_path):
     """The PCRB uses the scenario's noise and the noise-free truth: an observer's Q and R do not change it."""
     from electroloc.montecarlo import monte_carlo

@@ -222,6 +222,7 @@ def test_an_odd_angle_count_is_refused_when_the_parameters_are_checked():
 
 
 # -------------------------------------------------------------- exact physics
+@pytest.mark.slow
 def test_the_exact_plugins_share_a_table_and_have_the_paper_channels(monkeypatch, tmp_path):
     use_exact_cache(monkeypatch, tmp_path)
     four = electroloc.load_sensor("four-hemispheres-exact")
@@ -307,6 +308,7 @@ observers:
 
 
 
+@pytest.mark.slow
 def test_the_observability_command_on_a_numeric_observer_leaves_the_rank_empty(monkeypatch, tmp_path):
     import pandas as pd
     from click.testing import CliRunner

@@ -416,6 +416,7 @@ def test_cumulative_fim_equals_the_direct_windowed_sum():
     assert np.isnan(res.crb_d[N - n:]).all() and np.isnan(res.eig_min[N - n:]).all()
 
 
+@pytest.mark.slow
 def test_blockwise_fim_keeps_its_digits_over_a_million_samples():
     # A long run whose A (the integral of ddelta_d/dalpha) drifts to 8e3 m/rad:
     # one origin for the whole run would lose most of the digits.
@@ -449,6 +450,7 @@ def test_fisher_along_a_trajectory_equals_the_whole_array_form():
         np.testing.assert_allclose(getattr(blocks, name), getattr(whole, name), rtol=1e-9, equal_nan=True)
 
 
+@pytest.mark.slow
 def test_rank_along_in_blocks_equals_one_evaluation():
     lie = lie_matrix(plugins.load_sensor("four-hemispheres"), 2)
     rng = np.random.default_rng(3)
@@ -485,6 +487,7 @@ def _observer(result, name):
     return next(ob for ob in result.observers if ob.observer == name)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(
     "scenario, observer, rank",
     [("slalom", "Ofk1", 2), ("slalom", "Ofk2", 2), ("diagonal", "Ofk1", 2), ("diagonal", "Ofk2", 2),
@@ -495,6 +498,7 @@ def test_paper_ranks(results, scenario, observer, rank):
     assert ob.ranks.rank.min() == rank and ob.ranks.rank.max() == rank
 
 
+@pytest.mark.slow
 def test_perpendicular_rank_drop_is_structural(results):
     ofk1 = _observer(results["perpendicular"], "Ofk1")
     ofk2 = _observer(results["perpendicular"], "Ofk2")
@@ -512,6 +516,7 @@ def _is_mirror(p) -> bool:
     return abs(p.d2 - p.d1) < 0.05 and abs(float(wrap(p.alpha2 + p.alpha1))) < 0.05
 
 
+@pytest.mark.slow
 def test_mirror_pair_for_ofk1_with_psi_dot_zero(results):
     for name, t_end in (("perpendicular", 3.4), ("diagonal", 14.0)):
         pairs = _observer(results[name], "Ofk1").pairs
@@ -528,6 +533,7 @@ def test_mirror_pair_for_ofk1_with_psi_dot_zero(results):
     assert len(search) == 14 and all(_is_mirror(p) and p.output_gap < 1e-6 for p in search)
 
 
+@pytest.mark.slow
 def test_mirror_pair_never_for_ofk2(results):
     for name in PAPER_SCENARIOS:
         pairs = _observer(results[name], "Ofk2").pairs
@@ -537,6 +543,7 @@ def test_mirror_pair_never_for_ofk2(results):
         assert all(p.output_gap <= GAP_LIMIT for p in pairs)
 
 
+@pytest.mark.slow
 def test_slalom_mirror_only_while_the_yaw_rate_is_zero(results):
     pairs = _observer(results["slalom"], "Ofk1").pairs
     sym = [p for p in pairs if p.kind == "symmetry"]
@@ -555,6 +562,7 @@ OBS_TOL = {
 PAIR_TOL = {"d2": (0.0, 1e-4), "alpha2": (0.0, 1e-4), "output_gap": (0.0, 0.02)}
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PAPER_SCENARIOS)
 def test_golden_observability(results, golden, name):
     result = results[name]
@@ -564,11 +572,13 @@ def test_golden_observability(results, golden, name):
     golden.check(decimated, f"observability/{name}-observability", OBS_TOL)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", PAPER_SCENARIOS)
 def test_golden_indistinguishable(results, golden, name):
     golden.check(results[name].pairs_table(), f"observability/{name}-indistinguishable", PAIR_TOL)
 
 
+@pytest.mark.slow
 def test_golden_summary(results, golden):
     summary = pd.concat([results[n].summary() for n in PAPER_SCENARIOS], ignore_index=True)
     golden.check(summary, "observability/summary",
@@ -585,6 +595,7 @@ def _write(tmp_path, name, text):
 BASE = (SCENARIOS / "perpendicular.yaml").read_text(encoding="utf-8")
 
 
+@pytest.mark.slow
 def test_cli_writes_every_file(tmp_path):
     out = tmp_path / "out"
     res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out)])
@@ -614,6 +625,7 @@ def test_cli_writes_every_file(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
 
+@pytest.mark.slow
 def test_cli_order_two_keeps_the_mirror_rank_drop(tmp_path):
     out = tmp_path / "out"
     res = CliRunner().invoke(main, ["observability", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out),
@@ -669,6 +681,7 @@ def flat_installed(monkeypatch):
     plugins.refresh()
 
 
+@pytest.mark.slow
 def test_cli_sensor_without_alpha_fails_cleanly_and_writes_nothing(tmp_path, flat_installed):
     text = BASE.replace("sensor: four-hemispheres", "sensor: flat").replace(
         "noise: {I: 1.0e-8, dI_front: 1.0e-8, dI_rear: 1.0e-8}", "noise: {I: 1.0e-8}")
@@ -686,6 +699,7 @@ def test_cli_sensor_without_alpha_fails_cleanly_and_writes_nothing(tmp_path, fla
     assert not list(tmp_path.glob(".out*"))
 
 
+@pytest.mark.slow
 def test_a_far_wall_is_full_rank_but_not_practically_observable(tmp_path):
     # 150 m from the wall: the rank is 2 throughout, yet the data of a window
     # cannot place the wall to within kilometres.

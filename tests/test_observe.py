@@ -55,6 +55,7 @@ def row(table, test, observer, init=0):
     return r.iloc[0]
 
 
+@pytest.mark.slow
 def test_outputs_written(results):
     out, stderr = results
     for name in PAPER_SCENARIOS:
@@ -69,6 +70,7 @@ def test_outputs_written(results):
     assert len(est) == 4 * 1401 and set(est.init) == {0, 1}
 
 
+@pytest.mark.slow
 def test_table2_golden(table, golden):
     golden.check(table, "observe/table2", TABLE2_TOL)
 
@@ -205,6 +207,7 @@ def test_unknown_observer_option(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_observer_option_selects(tmp_path):
     out = tmp_path / "out"
     res = CliRunner().invoke(main, ["observe", str(SCENARIOS / "perpendicular.yaml"), "--out", str(out),

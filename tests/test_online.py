@@ -266,6 +266,7 @@ def by_init_then_time(lines: list[str]) -> list[str]:
     return sorted(lines, key=lambda line: (int(line.split(",")[2]), float(line.split(",")[0])))
 
 
+@pytest.mark.slow
 def test_track_in_a_pipe_reproduces_estimate_row_for_row(logged):
     folder, log_path, expected = logged
     proc = subprocess.run(track_command("--config", str(folder / "cfg.yaml")), input=log_path.read_bytes(),
@@ -369,6 +370,7 @@ def start(args: list[str], **kwargs) -> tuple[subprocess.Popen, Lines]:
     return proc, Lines(proc.stdout)
 
 
+@pytest.mark.slow
 def test_follow_reads_a_growing_file_until_it_is_idle_or_terminated(logged, tmp_path):
     folder, log_path, expected = logged
     n = len(expected[1:]) // 2
@@ -404,6 +406,7 @@ def test_follow_reads_a_growing_file_until_it_is_idle_or_terminated(logged, tmp_
             assert "track: 4 sample(s), 1 bad row(s) skipped" in err, err
 
 
+@pytest.mark.slow
 def test_sigint_ends_a_piped_track_cleanly_and_a_broken_pipe_quietly(logged):
     folder, log_path, expected = logged
     lines = log_path.read_text().splitlines(keepends=True)

@@ -99,6 +99,7 @@ print("pyplot imported:", "matplotlib.pyplot" in sys.modules)
 """
 
 
+@pytest.mark.slow
 def test_importing_and_drawing_in_a_fresh_interpreter_changes_nothing(tmp_path):
     """A fresh interpreter: importing plotting, drawing and saving leave rcParams, the backend and pyplot alone."""
     res = subprocess.run([sys.executable, "-c", STATE_SCRIPT, str(SCENARIOS / "perpendicular.yaml"), str(tmp_path)],
@@ -108,6 +109,7 @@ def test_importing_and_drawing_in_a_fresh_interpreter_changes_nothing(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["paths.svg"]
 
 
+@pytest.mark.slow
 def test_no_figure_uses_pyplot_or_changes_rcparams(monkeypatch, tmp_path, sims, observations, analyses, study):
     """Every figure function, drawn and saved with pyplot made unimportable: rcParams and backend unchanged."""
     monkeypatch.setitem(sys.modules, "matplotlib.pyplot", None)  # any `import matplotlib.pyplot` now fails
@@ -139,6 +141,7 @@ def test_the_house_style_is_local(observations):
 
 
 # --------------------------------------------------------------- save
+@pytest.mark.slow
 @pytest.mark.parametrize("fmt, magic", [("png", PNG_MAGIC), ("svg", b"<?xml"), ("pdf", b"%PDF")])
 def test_save_writes_each_format_byte_stably(tmp_path, sims, fmt, magic):
     first = plotting.save(plotting.path_figure(sims["diagonal"]), tmp_path / "a" / f"p.{fmt}")
@@ -278,6 +281,7 @@ def test_estimates_that_coincide_stay_visible(observations):
 
 
 # --------------------------------------------------------------- observability
+@pytest.mark.slow
 def test_observability_draws_proved_symmetries_apart_from_search_pairs(analyses):
     result = analyses["slalom"]
     fig = plotting.observability_figure(result)
@@ -451,6 +455,7 @@ def test_rmse_figure_draws_exact_zeros_on_the_floor_and_the_live_runs(study):
     assert legend[:4] == labels and "5-95 % of |error| (shaded)" in legend
 
 
+@pytest.mark.slow
 def test_anees_figure_says_where_its_band_is_over_few_runs(diagonal_study):
     study = diagonal_study
     fig = plotting.anees_figure(study)
@@ -474,6 +479,7 @@ def test_anees_figure_says_where_its_band_is_over_few_runs(diagonal_study):
 
 
 # --------------------------------------------------------------- --figure-format
+@pytest.mark.slow
 @pytest.mark.parametrize("command, fmt, figures", [
     (["simulate"], "svg", ["paths", "perpendicular/path"]),
     (["observe"], "pdf", ["paths", "perpendicular/estimates"]),
@@ -501,6 +507,7 @@ def test_cli_refuses_an_unknown_figure_format(tmp_path):
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_figures_of_a_wall_never_detected(tmp_path):
     """No detection: no band, no estimated wall, no log axis without a positive value; every figure still saves."""
     data = yaml.safe_load((SCENARIOS / "perpendicular.yaml").read_text())

@@ -165,6 +165,7 @@ def test_cli_sensors_lists_the_builtins(plugin_state):
 
 
 # --------------------------------------------------------- patched discovery
+@pytest.mark.slow
 def test_a_working_plugin_is_discovered_and_computes(plugin_state, tmp_path):
     plugin_state.syspath_prepend(str(tmp_path))
     eps = write_distribution(
@@ -189,6 +190,7 @@ def test_a_working_plugin_is_discovered_and_computes(plugin_state, tmp_path):
         electroloc.load_sensor("two-spheres")
 
 
+@pytest.mark.slow
 def test_broken_plugins_are_named_when_used_and_do_not_crash_the_host(mixed):
     with warnings.catch_warnings():
         warnings.simplefilter("error", PluginWarning)
@@ -239,6 +241,7 @@ def test_cli_lists_broken_plugins_and_exits_zero(mixed):
     assert sum(line.startswith("    BROKEN: ") for line in lines) == 3
 
 
+@pytest.mark.slow
 def test_a_name_two_distributions_provide_is_ambiguous_until_the_user_chooses(plugin_state, tmp_path):
     plugin_state.syspath_prepend(str(tmp_path / "a"))
     plugin_state.syspath_prepend(str(tmp_path / "b"))
@@ -333,6 +336,7 @@ def test_guide_has_the_files_the_test_uses():
     assert "import sympy" not in files["electroloc_unequal_dipole.py"].split("class ")[0]  # lazy import rule
 
 
+@pytest.mark.slow
 def test_third_party_plugin_from_the_guide_is_discovered_from_outside(plugin_state, tmp_path):
     # Ordinary discovery (no patching): the dist-info on sys.path is all it takes.
     plugin_state.syspath_prepend(str(tmp_path))
@@ -380,6 +384,7 @@ def test_third_party_plugin_from_the_guide_is_discovered_from_outside(plugin_sta
     assert model.margin(0.52, np.pi, {**PARAMS, "tail_radius": 0.01}) > 0 > model.margin(0.52, np.pi, PARAMS)
 
 
+@pytest.mark.slow
 def test_guide_scenario_simulates_with_the_third_party_plugin(plugin_state, tmp_path):
     plugin_state.syspath_prepend(str(tmp_path / "site"))
     install_from_guide(tmp_path / "site")

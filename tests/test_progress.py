@@ -147,6 +147,7 @@ def test_step_costs_cover_every_step_split_at_detection():
     np.testing.assert_allclose([c for _, c in segments], [c for _, c in expected])
 
 
+@pytest.mark.slow
 def test_observe_runs_logs_progress_while_it_works(monkeypatch, tmp_path):
     """Piped to a log, the estimate comes first and progress lines come during the work, not after it."""
     monkeypatch.setattr(cli, "ProgressBar", lambda *a, **k: ProgressBar(*a, **{**k, "interval": 0.0}))

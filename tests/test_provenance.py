@@ -38,6 +38,7 @@ def _scenario_with_inputs_csv(folder: Path) -> tuple[Path, Path]:
     return scenario, table
 
 
+@pytest.mark.slow
 def test_every_command_writes_a_record(tmp_path, monkeypatch):
     scenario, table = _scenario_with_inputs_csv(tmp_path / "in")
     monkeypatch.chdir(tmp_path)
@@ -72,6 +73,7 @@ def test_every_command_writes_a_record(tmp_path, monkeypatch):
         assert entry["bytes"] == path.stat().st_size and entry["encoding"] == "utf-8"
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("command", [
     ["simulate"],
     ["observe", "--runs", "3", "--keep-runs", "--observer", "Ofk2"],
@@ -116,6 +118,7 @@ def test_an_inputs_csv_named_by_an_absolute_path_is_refused(tmp_path):
     assert not (tmp_path / "first").exists()
 
 
+@pytest.mark.slow
 def test_rerun_can_replace_its_own_folder(tmp_path):
     out = tmp_path / "out"
     assert _run("simulate", SCENARIOS / "perpendicular.yaml", "--out", out).exit_code == 0
@@ -127,6 +130,7 @@ def test_rerun_can_replace_its_own_folder(tmp_path):
     assert _csvs(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["out"]
 
 
+@pytest.mark.slow
 def test_rerun_refuses_a_folder_without_a_record_or_with_an_edited_one(tmp_path):
     (tmp_path / "plain").mkdir()
     res = _run("rerun", tmp_path / "plain", "--out", tmp_path / "new")
@@ -149,6 +153,7 @@ def test_rerun_refuses_a_folder_without_a_record_or_with_an_edited_one(tmp_path)
     assert not (tmp_path / "new").exists()
 
 
+@pytest.mark.slow
 def test_rerun_of_an_option_this_version_lacks_is_one_line(tmp_path):
     out = tmp_path / "out"
     assert _run("simulate", SCENARIOS / "perpendicular.yaml", "--out", out).exit_code == 0
@@ -161,6 +166,7 @@ def test_rerun_of_an_option_this_version_lacks_is_one_line(tmp_path):
                                                    "'electroloc simulate' of this version does not have")
 
 
+@pytest.mark.slow
 def test_rerun_notes_a_different_version(tmp_path):
     out = tmp_path / "out"
     assert _run("simulate", SCENARIOS / "perpendicular.yaml", "--out", out).exit_code == 0

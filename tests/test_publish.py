@@ -125,6 +125,7 @@ def signalled(tmp_path_factory):
     return results
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("case", ["SIGINT-while-writing", "SIGTERM-while-writing", "SIGHUP-while-writing"])
 def test_signal_while_writing_keeps_the_old_result_and_leaves_nothing(signalled, case):
     rc, err, folder, _ = signalled[case]
@@ -137,6 +138,7 @@ def test_signal_while_writing_keeps_the_old_result_and_leaves_nothing(signalled,
     assert _holds(folder / "out") == "old"
 
 
+@pytest.mark.slow
 def test_sigkill_while_writing_leaves_a_staging_folder_the_next_run_removes(signalled, monkeypatch):
     rc, err, folder, _ = signalled["SIGKILL-while-writing"]
     assert rc == -signal.SIGKILL
@@ -151,6 +153,7 @@ def test_sigkill_while_writing_leaves_a_staging_folder_the_next_run_removes(sign
     assert _listing(folder) == ["out"] and _holds(folder / "out") == "new"
 
 
+@pytest.mark.slow
 def test_sigint_during_the_swap_is_a_success_and_says_so(signalled):
     rc, err, folder, _ = signalled["SIGINT-during-swap"]
     assert rc == 0, err
@@ -159,6 +162,7 @@ def test_sigint_during_the_swap_is_a_success_and_says_so(signalled):
     assert _listing(folder) == ["out"] and _holds(folder / "out") == "new"
 
 
+@pytest.mark.slow
 def test_sigkill_after_the_swap_leaves_the_old_result_aside_for_the_next_run(signalled, monkeypatch):
     rc, err, folder, _ = signalled["SIGKILL-during-swap"]
     assert rc == -signal.SIGKILL
@@ -171,6 +175,7 @@ def test_sigkill_after_the_swap_leaves_the_old_result_aside_for_the_next_run(sig
     assert _listing(folder) == ["out", "out2"] and _holds(folder / "out") == "new"
 
 
+@pytest.mark.slow
 def test_fallback_sigterm_between_the_two_renames_is_held_back(signalled):
     rc, err, folder, _ = signalled["SIGTERM-between-renames"]
     assert rc == 0, err
@@ -178,6 +183,7 @@ def test_fallback_sigterm_between_the_two_renames_is_held_back(signalled):
     assert _listing(folder) == ["out"] and _holds(folder / "out") == "new"
 
 
+@pytest.mark.slow
 def test_fallback_sigkill_between_the_renames_is_undone_by_the_next_run(signalled, monkeypatch):
     rc, err, folder, _ = signalled["SIGKILL-between-renames"]
     assert rc == -signal.SIGKILL
@@ -194,6 +200,7 @@ def test_fallback_sigkill_between_the_renames_is_undone_by_the_next_run(signalle
     assert _listing(folder) == ["out"] and _holds(folder / "out") == "old"
 
 
+@pytest.mark.slow
 def test_a_second_writer_is_refused_and_the_first_wins(signalled):
     rc, err, folder, second = signalled["second-writer"]
     assert second.exit_code == 2
@@ -299,6 +306,7 @@ def test_nested_claims_share_the_lock(tmp_path):
     assert _listing(tmp_path) == ["out"]
 
 
+@pytest.mark.slow
 def test_leftovers_are_removed_or_named(tmp_path, monkeypatch):
     (tmp_path / "out").mkdir()
     (tmp_path / "out" / MARKER).write_text("")
@@ -338,6 +346,7 @@ def test_leftovers_of_a_live_run_are_not_touched(tmp_path):
         os.close(fd)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("where", ["scenario", "inputs CSV"])
 def test_force_never_deletes_an_input_of_its_run(tmp_path, monkeypatch, where):
     # OUT inside the scenarios' folder, so that an inputs CSV in OUT is one the scenario may name.

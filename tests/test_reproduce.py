@@ -82,6 +82,7 @@ def _files(folder: Path) -> dict[str, bytes]:
     return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
 
 
+@pytest.mark.slow
 def test_a_tiny_study_writes_what_the_commands_by_hand_write(tmp_path):
     inputs = _inputs(tmp_path)
     study = inputs / "study.yaml"
@@ -107,6 +108,7 @@ def test_a_tiny_study_writes_what_the_commands_by_hand_write(tmp_path):
         assert record["params"]["out"] == str(ours)
 
 
+@pytest.mark.slow
 def test_an_entry_of_a_study_can_be_rerun_like_the_command(tmp_path):
     inputs = _inputs(tmp_path)
     study = inputs / "study.yaml"
@@ -174,6 +176,7 @@ def test_the_reproduction_study_lists_what_ci_checks():
                                                  "estimate"}
 
 
+@pytest.mark.slow
 def test_the_reproductions_deliberate_false_detections_are_notes_not_warnings(tmp_path):
     """The entries of scenarios/reproduction.yaml that met an uncalibrated observer print no warning: line."""
     study = yaml.safe_load((ROOT / "scenarios" / "reproduction.yaml").read_text())
@@ -197,6 +200,7 @@ def test_the_reproductions_deliberate_false_detections_are_notes_not_warnings(tm
     assert all(n.startswith("note: ") for n in notes)
 
 
+@pytest.mark.slow
 def test_a_study_whose_work_cannot_fit_is_refused_before_any_entry_runs(tmp_path, monkeypatch):
     from electroloc import resources
 

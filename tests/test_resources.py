@@ -278,6 +278,7 @@ def _peak_rss(args: list[str], scratch: Path) -> int:
     return int(record.read_text())
 
 
+@pytest.mark.slow
 def test_keep_runs_estimate_is_an_upper_bound_of_the_measured_peak(tmp_path):
     """The old check under-estimated --keep-runs 3.6-fold; the estimate now covers the measured growth."""
     from electroloc.scenario import load_scenario
@@ -298,6 +299,7 @@ def test_keep_runs_estimate_is_an_upper_bound_of_the_measured_peak(tmp_path):
     assert growth <= estimate <= 3 * growth, (growth, estimate)
 
 
+@pytest.mark.slow
 def test_the_pair_search_in_blocks_finds_what_the_whole_grid_finds(monkeypatch):
     """Blocks of a few grid points (the memory bound) give the same starts and pairs, bit for bit."""
     from electroloc.observability import pairs

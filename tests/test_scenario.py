@@ -381,6 +381,7 @@ def simulated_inputs(tmp_path: Path, inputs: dict, folder: str = "ok") -> pd.Dat
     return pd.read_csv(out / "perpendicular" / "trajectory.csv")
 
 
+@pytest.mark.slow
 def test_constant_inputs(tmp_path):
     tr = simulated_inputs(tmp_path, {"V": 0.9, "psi_dot": {"kind": "constant", "value": -0.05}})
     assert len(tr) == 341
@@ -388,12 +389,14 @@ def test_constant_inputs(tmp_path):
     np.testing.assert_array_equal(tr["psi_dot"], -0.05)
 
 
+@pytest.mark.slow
 def test_default_inputs_are_1_m_per_s_straight(tmp_path):
     tr = simulated_inputs(tmp_path, {})
     np.testing.assert_array_equal(tr["V"], 1.0)
     np.testing.assert_array_equal(tr["psi_dot"], 0.0)
 
 
+@pytest.mark.slow
 def test_sine_input_with_start(tmp_path):
     sine = {"kind": "sine", "offset": 0.02, "amplitude": 0.3, "frequency": 0.5, "phase": 0.2, "start": 1.0}
     tr = simulated_inputs(tmp_path, {"V": 1.0, "psi_dot": sine})
@@ -405,6 +408,7 @@ def test_sine_input_with_start(tmp_path):
     assert tr["psi_dot"].iloc[99] == pytest.approx(0.02)
 
 
+@pytest.mark.slow
 def test_table_input_is_piecewise_linear_and_held(tmp_path):
     table = {"kind": "table", "t": [0.5, 1.5, 2.0], "value": [1.0, 0.5, 0.8]}
     tr = simulated_inputs(tmp_path, {"V": table, "psi_dot": 0.0})
@@ -415,6 +419,7 @@ def test_table_input_is_piecewise_linear_and_held(tmp_path):
     assert tr.loc[tr["t"] == 1.0, "V"].item() == pytest.approx(0.75)
 
 
+@pytest.mark.slow
 def test_csv_input_relative_to_scenario(tmp_path):
     # Linear in t, so interpolation between the rows is exact: V = 1 - 0.1 t, psi_dot = 0.05 t.
     base = tmp_path / "ok"

@@ -57,6 +57,7 @@ def _rewrite(path: Path, change) -> None:
     np.savez_compressed(path, **arrays)
 
 
+@pytest.mark.slow
 def test_a_shipped_table_is_the_built_table_used_without_building_and_then_cached(cache, tmp_path, monkeypatch):
     shipped = tmp_path / "shipped.npz"
     meta = write_shipped_table(_model(), {**PHYS, **TINY}, shipped)
@@ -82,6 +83,7 @@ def test_a_shipped_table_is_the_built_table_used_without_building_and_then_cache
     assert _model().bind({**PHYS, **TINY}).table.path == table.path
 
 
+@pytest.mark.slow
 def test_a_shipped_table_of_other_parameters_is_not_used(cache, tmp_path, monkeypatch):
     shipped = tmp_path / "shipped.npz"
     write_shipped_table(_model(), {**PHYS, **TINY}, shipped)
@@ -99,6 +101,7 @@ def test_a_shipped_table_of_other_parameters_is_not_used(cache, tmp_path, monkey
             _model().bind({**PHYS, **TINY, "spacing": 0.9}).table  # noqa: B018 - builds it
 
 
+@pytest.mark.slow
 def test_versions_and_the_source_fingerprint_do_not_make_a_shipped_table_stale(cache, tmp_path, monkeypatch):
     """The check against the solver, not a version match, decides (CI installs other numpy and scipy)."""
     shipped = tmp_path / "shipped.npz"
@@ -118,6 +121,7 @@ def test_versions_and_the_source_fingerprint_do_not_make_a_shipped_table_stale(c
         assert _model().bind({**PHYS, **TINY}).table.free[0] > 0
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage, message", [
     (lambda a: a.update(values=a["values"] * (1 + 1e-7)), "does not agree with the solver (at the node"),
     (lambda a: a.update(check_values=a["check_values"] + 1e-9), "does not agree with the solver (at the check point"),
@@ -135,6 +139,7 @@ def test_a_shipped_table_that_fails_its_check_is_rebuilt_with_a_warning(cache, t
     assert table.seconds > 0  # built
 
 
+@pytest.mark.slow
 def test_an_unreadable_shipped_table_is_rebuilt_with_a_warning(cache, tmp_path, monkeypatch):
     shipped = tmp_path / "shipped.npz"
     write_shipped_table(_model(), {**PHYS, **TINY}, shipped)

@@ -141,6 +141,7 @@ def test_straight_runs_have_linear_d(paper_sims):
     np.testing.assert_allclose(tr.alpha, math.radians(80), rtol=0, atol=1e-15)
 
 
+@pytest.mark.slow
 def test_closed_form_through_the_cli(tmp_path):
     """A scenario with psi_dot = 0.2 rad/s: trajectory.csv against the closed form."""
     data = shipped("perpendicular")
@@ -227,6 +228,7 @@ def test_noise_std_matches_sigma(tmp_path):
 
 
 # ------------------------------------------------------------------ outputs
+@pytest.mark.slow
 def test_output_layout(paper_out, paper_sims):
     out, result = paper_out
     assert sorted(p.name for p in out.iterdir()) == [".electroloc-output", "diagonal", "paths.png", "perpendicular",
@@ -257,6 +259,7 @@ def test_output_layout(paper_out, paper_sims):
     assert [p.name for p in out.parent.iterdir()] == ["results"]
 
 
+@pytest.mark.slow
 def test_same_seed_gives_byte_identical_csvs(tmp_path):
     path = SCENARIOS / "slalom.yaml"
     for run in ("a", "b"):
@@ -267,6 +270,7 @@ def test_same_seed_gives_byte_identical_csvs(tmp_path):
         assert a == b and len(a) > 10_000, csv
 
 
+@pytest.mark.slow
 def test_another_seed_changes_only_the_noise(tmp_path):
     data = shipped("perpendicular")
     data["seed"] = 99
@@ -302,6 +306,7 @@ def test_leaving_the_domain_stops_with_the_time(tmp_path):
     assert [p.name for p in tmp_path.iterdir()] == ["in"]
 
 
+@pytest.mark.slow
 def test_failed_run_keeps_the_earlier_result(tmp_path):
     out = tmp_path / "out"
     assert cli("simulate", SCENARIOS / "perpendicular.yaml", "--out", out).exit_code == 0
@@ -313,6 +318,7 @@ def test_failed_run_keeps_the_earlier_result(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in", "out"]
 
 
+@pytest.mark.slow
 def test_non_empty_out_needs_force(tmp_path):
     out = tmp_path / "out"
     out.mkdir()
@@ -337,6 +343,7 @@ def test_non_empty_out_needs_force(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["out", "out2"]
 
 
+@pytest.mark.slow
 def test_empty_out_is_used(tmp_path):
     out = tmp_path / "out"
     out.mkdir()

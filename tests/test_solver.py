@@ -203,6 +203,7 @@ def _errors_by_degree(solve, exact: float, degrees) -> np.ndarray:
     return np.array([abs(solve(n) / exact - 1) for n in degrees])
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("problem", ["two spheres", "conducting plane"])
 def test_refinement_error_shrinks_geometrically_with_degree(problem):
     # Gap 0.1 a: the hardest case above. The error should fall by a constant
@@ -385,6 +386,7 @@ def charge_simulation_currents(d: float, alpha: float, k: float) -> tuple[np.nda
     return np.array([I, dI_front, dI_rear]), checks
 
 
+@pytest.mark.slow
 def test_charge_simulation_matches_the_image_series_on_its_own():
     # The independent solver is trusted only after its own check against a closed form.
     a, h = RADIUS, 2.0 * RADIUS
@@ -415,6 +417,7 @@ def mfs_results():
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [1.0, 0.3, -1.0])
 @pytest.mark.parametrize("state", MFS_STATES)
 def test_dipole_currents_agree_with_an_independent_charge_simulation(mfs_results, state, k):
@@ -436,6 +439,7 @@ def test_dipole_currents_agree_with_an_independent_charge_simulation(mfs_results
     assert actual <= 1e-6 * SCALE
 
 
+@pytest.mark.slow
 def test_sensor_channels_converge_geometrically_to_the_charge_simulation(mfs_results):
     # The head 0.71 R from a conducting wall: cosh u = 1.71, exp(-u) = 0.32.
     state, k = (0.58, 0.15), -1.0
@@ -460,6 +464,7 @@ def test_sensor_channels_converge_geometrically_to_the_charge_simulation(mfs_res
 NEAR_STATES = [(0.5575, 0.25, 1.0), (0.565, 0.0, -1.0), (0.1054, 1.5, 0.3)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("d, alpha, k", NEAR_STATES)
 @pytest.mark.parametrize("tolerance", [1e-5, 1e-8])
 def test_stated_error_is_honest_near_the_wall(d, alpha, k, tolerance):
@@ -491,6 +496,7 @@ def test_free_dipole_current_is_the_two_sphere_series():
     assert eq6_free / free[0] - 1 == pytest.approx(-0.002507, abs=2e-6)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [1.0, -1.0])
 def test_I_is_even_and_differences_odd_in_alpha(k):
     for d, alpha in [(0.8, 0.4), (0.62, 2.8), (1.2, 1.3)]:
@@ -521,6 +527,7 @@ def test_far_from_the_wall_is_free_space(k):
     np.testing.assert_allclose(far, free, rtol=0, atol=1e-13 * SCALE)
 
 
+@pytest.mark.slow
 def test_no_wall_reflection_is_free_space_and_the_limit_of_weak_walls():
     free = free_currents()
     d, alpha = 0.7, 0.5
@@ -550,6 +557,7 @@ def model_params(radius: float = RADIUS, k: float = 1.0) -> dict:
 FAR_STATES = [(1.35, 0.0), (1.204, math.pi / 4), (1.3, math.pi / 2), (2.951, 2.5), (1.654, -math.pi / 4), (2.55, -1.2)]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("k", [1.0, -1.0])
 def test_signs_agree_with_eqs_6_and_7_far_from_the_wall(four, k):
     free = free_currents()
@@ -565,6 +573,7 @@ def test_signs_agree_with_eqs_6_and_7_far_from_the_wall(four, k):
             assert 0.89 < model[channel] / exact[channel] < 1.0, (d, alpha, channel, model[channel] / exact[channel])
 
 
+@pytest.mark.slow
 def test_eq6_wall_term_error_scales_like_R_over_L(four):
     """Eq. (6)'s wall term ``I - I_0`` is low by about 9.6 % at R/L = 0.05, halving with R."""
     states = FAR_STATES

@@ -36,6 +36,7 @@ def test_help_imports_no_numpy(args):
     assert imported == []
 
 
+@pytest.mark.slow
 def test_every_command_help_imports_no_numpy():
     # Commands added later are covered too.
     for name in main.commands:
@@ -60,6 +61,7 @@ def test_unknown_package_attribute_is_an_attribute_error():
 
 
 # ------------------------------------------------------------------ --no-figures
+@pytest.mark.slow
 @pytest.mark.parametrize("command, tables", [
     (["simulate"], ["perpendicular/log-four-hemispheres.csv", "perpendicular/log-two-spheres.csv",
                     "perpendicular/measurements-four-hemispheres.csv", "perpendicular/measurements-two-spheres.csv",
@@ -87,6 +89,7 @@ def test_no_figures_writes_the_tables_only(tmp_path, command, tables):
     assert list(full.rglob("*.png"))
 
 
+@pytest.mark.slow
 def test_no_figures_does_not_import_matplotlib(tmp_path):
     out, imported = _imported_by(["observe", str(SCENARIOS / "perpendicular.yaml"), "--runs", "2", "--out",
                                   str(tmp_path / "o"), "--no-figures"], ("matplotlib", "scipy.stats"))

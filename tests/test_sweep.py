@@ -201,6 +201,7 @@ def test_cli_refuses_an_unknown_observer_and_a_foreign_folder(tmp_path, base):
 
 
 # ------------------------------------------------------------ the statistics
+@pytest.mark.slow
 def test_statistics_match_an_independent_monte_carlo(tmp_path, base):
     """One cell at the base's own values: the sweep's numbers are table2_mc's, computed another way."""
     runs = 24
@@ -228,6 +229,7 @@ def test_statistics_match_an_independent_monte_carlo(tmp_path, base):
         assert got.live_final == run.consistency.runs[-1] and got.runs == runs
 
 
+@pytest.mark.slow
 def test_chunked_unchunked_and_local_workers_are_byte_identical(tmp_path, base):
     whole = _sweep(tmp_path, "whole.yaml", runs=7, axes=ONE_AXIS)
     chunked = _sweep(tmp_path, "chunked.yaml", runs=7, chunk=3, axes=ONE_AXIS)  # 3 + 2 + 2
@@ -244,6 +246,7 @@ def test_chunked_unchunked_and_local_workers_are_byte_identical(tmp_path, base):
 
 
 # ----------------------------------------------------------- resumption
+@pytest.mark.slow
 def test_resume_reuses_cells_and_a_changed_base_recomputes_what_it_changes(tmp_path, base, monkeypatch):
     sweep_file = _sweep(tmp_path, runs=3)
     out = tmp_path / "out"
@@ -281,6 +284,7 @@ def test_resume_reuses_cells_and_a_changed_base_recomputes_what_it_changes(tmp_p
     assert len(counter.tasks) == 8
 
 
+@pytest.mark.slow
 def test_a_failing_task_names_its_cell_and_keeps_the_completed_ones(tmp_path, base, monkeypatch):
     sweep_file = _sweep(tmp_path, runs=3)
     out = tmp_path / "out"
@@ -298,6 +302,7 @@ def test_a_failing_task_names_its_cell_and_keeps_the_completed_ones(tmp_path, ba
     assert res.exit_code == 0 and len(counter.tasks) == 5 and "3 of 8" in res.output
 
 
+@pytest.mark.slow
 def test_a_dead_worker_is_retried_then_named(tmp_path, base, monkeypatch):
     sweep_file = _sweep(tmp_path, runs=4, axes=ONE_AXIS)
     reference = tmp_path / "ref"
@@ -332,6 +337,7 @@ def dask_cluster():
     cluster.close()
 
 
+@pytest.mark.slow
 def test_dask_gives_the_same_bytes(tmp_path, base, dask_cluster):
     sweep_file = _sweep(tmp_path, runs=5, chunk=3, axes=ONE_AXIS)
     reference, out = tmp_path / "ref", tmp_path / "dask"
@@ -342,6 +348,7 @@ def test_dask_gives_the_same_bytes(tmp_path, base, dask_cluster):
     assert _files(out) == _files(reference)
 
 
+@pytest.mark.slow
 def test_dask_lost_worker_and_unreachable_scheduler(tmp_path, base, dask_cluster, monkeypatch):
     from electroloc.sweep import DaskEngine, engines
 
@@ -371,6 +378,7 @@ def test_dask_lost_worker_and_unreachable_scheduler(tmp_path, base, dask_cluster
 
 
 # ---------------------------------------------------------------- outputs
+@pytest.mark.slow
 def test_outputs_tidy_netcdf_and_maps(tmp_path, base):
     xr = pytest.importorskip("xarray")
     out = tmp_path / "out"
@@ -419,6 +427,7 @@ def test_core_runs_without_xarray(tmp_path, base, monkeypatch):
     assert sorted(p.name for p in (out / "maps").iterdir())[0] == "anees_final-spacing.png"  # line figures
 
 
+@pytest.mark.slow
 def test_progress_lines_off_a_terminal(tmp_path, base):
     stream = io.StringIO()
     plan = plan_sweep(load_sweep(_sweep(tmp_path, runs=3)))
@@ -483,6 +492,7 @@ def test_heatmap_and_line_figures():
 
 
 # ------------------------------------------------------- the shipped sweeps
+@pytest.mark.slow
 @pytest.mark.parametrize("name, cell_values, observer", [
     ("diagonal-noise-threshold", {"noise": 1e-6, "detection.threshold": 8e-4}, "Ofk2"),
     ("diagonal-spacing-noise", {"spacing": 0.5, "noise": 1e-7}, "Ofk1"),
@@ -555,6 +565,7 @@ def test_a_chunk_too_large_for_memory_is_refused_with_one_that_fits(tmp_path, mo
 
 
 # ------------------------------------------------------------ everyday use
+@pytest.mark.slow
 def test_runs_overrides_the_files_runs_for_a_quick_look_and_says_so(tmp_path, base):
     xr = pytest.importorskip("xarray")
     sweep_file = _sweep(tmp_path, axes=ONE_AXIS)  # runs: 8 in the file
@@ -586,6 +597,7 @@ def test_runs_overrides_the_files_runs_for_a_quick_look_and_says_so(tmp_path, ba
     assert _cli(["sweep", sweep_file, "--out", tmp_path / "x", "--runs", 0]).exit_code == 2
 
 
+@pytest.mark.slow
 def test_a_copied_sweep_file_reads_its_scenario_relative_to_itself(tmp_path, base, monkeypatch):
     """A copy beside a copy of its scenario works from any working folder; a copy elsewhere is refused."""
     copy = tmp_path / "mine"

@@ -36,6 +36,7 @@ def test_ruff_finds_nothing():
     assert proc.returncode == 0, f"ruff check failed:\n{proc.stdout}{proc.stderr}"
 
 
+@pytest.mark.slow
 def test_mypy_finds_nothing():
     # The files to check, the Python version and the per-library settings come from pyproject.toml.
     proc = _tool("mypy", [], timeout=600)

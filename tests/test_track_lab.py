@@ -75,6 +75,7 @@ def lab(tmp_path_factory):
     return folder, frame, path, cfg, (out / "estimates.csv").read_text().splitlines()
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("observer", ["Ofk1", "Ofk1-raw"])
 def test_a_lab_log_piped_into_track_gives_estimate_s_rows_exactly(lab, observer):
     _, _, path, cfg, expected = lab
@@ -106,6 +107,7 @@ def test_the_reader_gives_read_log_s_values_bit_for_bit(lab):
     assert np.isnan(log.y[100, 0]) and rows[0].line == 5  # 2 comments, the header and the units row first
 
 
+@pytest.mark.slow
 def test_iso_timestamps_stream_as_read_log_reads_them(lab, tmp_path):
     _, frame, _, _, _ = lab
     start = pd.Timestamp("2026-05-01T09:59:59.5")
@@ -140,6 +142,7 @@ def test_iso_timestamps_stream_as_read_log_reads_them(lab, tmp_path):
     assert result.exit_code == 0 and f"warning: <stdin>: {expected}; row skipped" in result.stderr
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("delimiter", [",", "\t"])
 def test_other_delimiters_stream_as_estimate_reads_them(lab, tmp_path, delimiter):
     _, frame, _, _, _ = lab
@@ -183,6 +186,7 @@ def test_a_units_row_that_disagrees_with_the_block_stops_track_as_estimate(lab, 
     assert track_error(cfg, path.read_bytes()) == (expected, "")
 
 
+@pytest.mark.slow
 def test_a_bad_row_in_lab_units_is_reported_with_its_line(lab, tmp_path):
     _, _, path, cfg, expected = lab
     lines = path.read_text().splitlines()

@@ -117,6 +117,7 @@ def edit_compiled(cache: Path, marker: Path, sign: bool) -> None:
 
 
 # ------------------------------------------------------------ compiled code
+@pytest.mark.slow
 @pytest.mark.parametrize("sign", [False, True], ids=["re-hashed", "signed with the user's key"])
 def test_a_compiled_entry_carrying_a_payload_never_runs(copy, monkeypatch, sign):
     folder, env, outs = copy
@@ -139,6 +140,7 @@ def test_a_compiled_entry_carrying_a_payload_never_runs(copy, monkeypatch, sign)
 
 
 # --------------------------------------------------------------- the tables
+@pytest.mark.slow
 def test_a_table_edited_and_re_hashed_is_rebuilt_not_used(copy):
     folder, env, outs = copy
     (path,) = (folder / "cache" / "tables").glob("*.npz")
@@ -249,6 +251,7 @@ KEY_DAMAGE = {
 }
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("damage", sorted(KEY_DAMAGE))
 def test_a_key_others_could_read_or_replace_is_refused_in_one_line(copy, damage):
     folder, env, _ = copy
@@ -264,6 +267,7 @@ def test_a_key_others_could_read_or_replace_is_refused_in_one_line(copy, damage)
     assert not (folder / "out").exists()
 
 
+@pytest.mark.slow
 def test_a_key_inside_the_cache_folder_is_refused(copy):
     folder, env, _ = copy
     env["ELECTROLOC_CACHE_KEY_FILE"] = str(folder / "cache" / "compiled" / "key")
@@ -272,6 +276,7 @@ def test_a_key_inside_the_cache_folder_is_refused(copy):
     assert not (folder / "cache" / "compiled" / "key").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not IS_ROOT, reason="needs root to give a file to another user")
 def test_a_key_owned_by_another_user_is_refused(copy):
     folder, env, _ = copy
@@ -281,6 +286,7 @@ def test_a_key_owned_by_another_user_is_refused(copy):
 
 
 # -------------------------------------------------------------- the folders
+@pytest.mark.slow
 @pytest.mark.parametrize("sub, mode", [("", 0o777), ("compiled", 0o775), ("tables", 0o757)])
 def test_a_cache_folder_others_can_write_is_refused_in_one_line(copy, sub, mode):
     folder, env, _ = copy
@@ -291,6 +297,7 @@ def test_a_cache_folder_others_can_write_is_refused_in_one_line(copy, sub, mode)
     assert not (folder / "out").exists()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not IS_ROOT, reason="needs root to give a folder to another user")
 def test_a_cache_folder_owned_by_another_user_is_refused(copy):
     folder, env, _ = copy
@@ -300,6 +307,7 @@ def test_a_cache_folder_owned_by_another_user_is_refused(copy):
             "set ELECTROLOC_CACHE_DIR to a folder of your own")
 
 
+@pytest.mark.slow
 def test_a_new_cache_folder_and_key_folder_are_private(warm):
     folder, _ = warm  # made by electroloc from nothing
     for sub in ("cache", "cache/compiled", "cache/tables", "config"):

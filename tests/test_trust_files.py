@@ -137,6 +137,7 @@ def test_a_fifo_as_any_input_is_refused_at_once(folder, case):
     refused(proc, name, "is a named pipe (FIFO), not a regular file", out=folder / "out")
 
 
+@pytest.mark.slow
 def test_dev_zero_as_a_log_is_refused_before_it_is_sized(folder):
     (folder / "zero.csv").symlink_to("/dev/zero")  # a name that looks like a log changes nothing
     for log in ("/dev/zero", "zero.csv"):
@@ -175,6 +176,7 @@ def test_a_fifo_swapped_in_after_the_check_cannot_block_the_open(tmp_path):
     assert "swapped.yaml: is a named pipe (FIFO), not a regular file" in proc.stdout, proc.stdout + proc.stderr
 
 
+@pytest.mark.slow
 def test_a_recorded_input_path_naming_dev_zero_is_never_read(folder):
     """rerun compares each recorded original with its copy: a record naming /dev/zero must not be read forever."""
     import json
@@ -343,6 +345,7 @@ def _lying_footer(path: Path, rows: int, claimed: int) -> None:
     assert pq.ParquetFile(path).metadata.num_rows == claimed
 
 
+@pytest.mark.slow
 def test_a_parquet_footer_lying_about_its_rows_is_refused_from_the_pages(folder):
     _lying_footer(folder / "liar.parquet", 2_000_000, 1_100_000)
     proc = cli(folder, "estimate", "liar.parquet", "--config", "cfg.yaml", "--out", "out",
@@ -362,6 +365,7 @@ def test_a_huge_parquet_cell_is_refused_before_it_is_read(folder):
     refused(proc, "cell.parquet: column I: holds BYTE_ARRAY cells; a log's cells are numbers", out=folder / "out")
 
 
+@pytest.mark.slow
 def test_a_parquet_page_decompressing_past_the_cap_is_refused(folder):
     pa = pytest.importorskip("pyarrow")
     import numpy as np
@@ -386,6 +390,7 @@ def test_a_parquet_log_with_nested_or_text_columns_is_refused(folder):
             "nested.parquet", out=folder / "out")
 
 
+@pytest.mark.slow
 def test_an_honest_parquet_log_still_reads(folder):
     pa = pytest.importorskip("pyarrow")
     import pyarrow.parquet as pq

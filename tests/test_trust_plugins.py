@@ -151,6 +151,7 @@ def listing(stdout: str) -> dict[str, str]:
 
 
 # ------------------------------------------------------- ending the process
+@pytest.mark.slow
 def test_a_plugin_that_exits_at_import_ends_no_command_and_is_named_when_used(tmp_path):
     site = hostile_site(tmp_path, "exits")
     res = cli(tmp_path, site, "observe", scenario(tmp_path), "--no-figures", "--out", tmp_path / "o")
@@ -168,6 +169,7 @@ def test_a_plugin_that_exits_at_import_ends_no_command_and_is_named_when_used(tm
 
 
 # ------------------------------------------------------------------ hanging
+@pytest.mark.slow
 def test_a_plugin_that_hangs_at_import_stalls_no_command_and_times_out_when_used(tmp_path):
     site = hostile_site(tmp_path, "sleeps")
     env = {"ELECTROLOC_PLUGIN_TIMEOUT": "2"}
@@ -189,6 +191,7 @@ def test_a_plugin_that_hangs_at_import_stalls_no_command_and_times_out_when_used
 
 
 # ----------------------------------------------------------------- printing
+@pytest.mark.slow
 def test_a_plugin_that_prints_at_import_never_reaches_a_command_s_standard_output(tmp_path):
     site = hostile_site(tmp_path, "prints")
     res = cli(tmp_path, site, "sensors", "--help")
@@ -210,6 +213,7 @@ def test_a_plugin_that_prints_at_import_never_reaches_a_command_s_standard_outpu
 
 
 # ------------------------------------------------------------ numpy patched
+@pytest.mark.slow
 def test_a_plugin_that_patches_numpy_is_refused_when_used_and_inert_when_not(tmp_path):
     site = hostile_site(tmp_path, "patches")
     res = cli(tmp_path, site, "simulate", scenario(tmp_path), "--no-figures", "--out", tmp_path / "o")
@@ -284,6 +288,7 @@ def _refused(result, *fragments: str) -> str:
     return lines[0]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("runs", [[], ["--runs", "2"]])
 def test_a_filter_plugin_that_raises_is_one_line_naming_it_never_divergence(filters, tmp_path, runs):
     for name, what in (("raises", "update(): RuntimeError: kaboom"), ("exits", "predict(): SystemExit: 3")):
@@ -295,6 +300,7 @@ def test_a_filter_plugin_that_raises_is_one_line_naming_it_never_divergence(filt
         assert not out.exists()
 
 
+@pytest.mark.slow
 def test_a_filter_exception_whose_message_cannot_be_built_or_shown_is_one_clean_line(tmp_path):
     source = FILTERS + '''
 

@@ -399,6 +399,7 @@ def _logged(out: Path) -> dict:
     return next(i for i in json.loads((out / "run.json").read_text())["inputs"] if i["role"] == "log")
 
 
+@pytest.mark.slow
 def test_a_log_swapped_while_estimate_runs_is_recorded_as_the_bytes_used(tmp_path, two_logs, monkeypatch):
     """The log is replaced by another (a rename) once it has been read: the record stored the other one,
     though the results came from the first. Now the record holds the bytes the results came from."""
@@ -427,6 +428,7 @@ def test_a_log_swapped_while_estimate_runs_is_recorded_as_the_bytes_used(tmp_pat
     assert (out / "estimates.csv").read_bytes() == (reference / "estimates.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_a_log_swapped_before_it_is_parsed_is_read_as_recorded(tmp_path, two_logs, monkeypatch):
     """Swapped (a rename) after it was hashed and before it was parsed: the parser still reads the file that
     was hashed, through its descriptor, and the record matches it."""

@@ -87,6 +87,7 @@ def _cell_files(out: Path) -> dict[str, bytes]:
 
 
 # ------------------------------------------------ axes over an observer's key
+@pytest.mark.slow
 @pytest.mark.parametrize("key, values, changed, other", [
     ("observers[Ofk2].P0", [[1.0, 1.0], [0.25, 0.25]], 1, "Ofk1"),
     ("observers[Ofk1].Q", [[1.0e-4, 1.0e-4], [1.0e-2, 1.0e-2]], 0, "Ofk2"),
@@ -132,6 +133,7 @@ def test_an_axis_over_one_observers_key_runs_resumes_and_gives_the_plain_values(
     assert (_cell_files(out), (out / "sweep.csv").read_bytes()) == before
 
 
+@pytest.mark.slow
 def test_an_axis_with_a_repeated_value_runs_and_resumes(tmp_path):
     """Two cells of one scenario have equal keys for every observer: still one result each, published once."""
     _write(tmp_path / "base.yaml", _base_data())
@@ -171,6 +173,7 @@ def test_a_scenario_outside_the_sweep_folder_is_refused_without_its_content(tmp_
     assert "is outside the sweep file's folder" in _one_error_line(_cli("sweep", missing, "--out", out))
 
 
+@pytest.mark.slow
 def test_a_base_outside_the_folder_runs_when_allowed_and_reruns(tmp_path):
     _write(tmp_path / "scenarios" / "base.yaml", _base_data())
     sweep_file = _sweep(tmp_path / "scenarios" / "sweeps" / "s.yaml", [{"key": "spacing", "values": [1.0]}],
@@ -212,6 +215,7 @@ def test_the_shipped_sweeps_load_with_their_documented_allowance():
         assert Path(spec.scenario).resolve() == (SCENARIOS / "diagonal.yaml").resolve()
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="needs named pipes")
 def test_a_pipe_as_base_scenario_or_sweep_file_is_refused_before_it_is_read(tmp_path):
     os.mkfifo(tmp_path / "base.yaml")
@@ -304,6 +308,7 @@ def test_a_tampered_cell_file_is_refused_and_nothing_published(tmp_path, monkeyp
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.")]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("how", ["not json", "a link", "a folder", "too large"])
 def test_a_cell_file_that_is_not_a_record_is_refused(tmp_path, how):
     sweep_file, out = _finished(tmp_path)

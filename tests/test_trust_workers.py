@@ -96,6 +96,7 @@ def _env(**extra: str) -> dict[str, str]:
 
 
 # ------------------------------------------------------- a clean sys.path
+@pytest.mark.slow
 def test_table_building_workers_never_import_from_the_working_folder(tmp_path):
     data = tmp_path / "data"
     data.mkdir()
@@ -122,6 +123,7 @@ def test_table_building_workers_never_import_from_the_working_folder(tmp_path):
     assert _markers(data) == []
 
 
+@pytest.mark.slow
 def test_sweep_workers_never_import_from_the_working_folder(tmp_path):
     """Even when the caller has the data folder first on its own sys.path (a script there, PYTHONPATH=.)."""
     data = tmp_path / "data"
@@ -224,6 +226,7 @@ def _alive(pid: int) -> bool:
     return state != "Z"
 
 
+@pytest.mark.slow
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="finds the workers through /proc")
 def test_workers_end_when_the_sweep_is_killed(tmp_path):
     data = tmp_path / "data"
@@ -298,6 +301,7 @@ SCHEDULER_ERRORS = [
 ]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize(("address", "error"), SCHEDULER_ERRORS)
 def test_every_scheduler_address_error_is_one_line_within_the_timeout(tmp_path, silent_server, monkeypatch, capfd,
                                                                       address, error):
@@ -325,6 +329,7 @@ def test_every_scheduler_address_error_is_one_line_within_the_timeout(tmp_path, 
     assert capfd.readouterr().err == ""
 
 
+@pytest.mark.slow
 def test_a_malformed_scheduler_address_ends_at_once_with_no_traceback_at_exit(tmp_path):
     pytest.importorskip("distributed")
     _sweep(tmp_path)

@@ -113,6 +113,7 @@ def test_a_bad_truth_is_one_line_naming_the_file_and_key(tmp_path, extra, key, m
     assert not out.exists()
 
 
+@pytest.mark.slow
 def test_simulate_says_which_model_made_the_channels(tmp_path):
     extra = "truth:\n  two-spheres: point-charge\n"
     path = scenario_file(tmp_path, extra)
@@ -183,6 +184,7 @@ def test_the_filters_see_only_the_measured_inputs(tmp_path):
     assert not np.array_equal(estimate(true_inputs, sc).runs["O1"].result.x, observed.x)
 
 
+@pytest.mark.slow
 def test_simulate_writes_the_true_and_the_measured_inputs(tmp_path):
     extra = "odometry: {V: {sigma: 0.02}}\n"
     path = scenario_file(tmp_path, extra)

@@ -58,6 +58,7 @@ def test_circular_mean_across_pi():
     assert abs(wrap_angle(circular_mean(angles, w) - math.pi)) < 1e-12
 
 
+@pytest.mark.slow
 def test_batch_run_i_equals_single_run_on_the_paper_sensor(paper_scenario):
     from electroloc.observe import build_filter, detection_start
     from electroloc.scenario import load_scenario

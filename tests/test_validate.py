@@ -72,6 +72,7 @@ def test_unknown_parameters_are_refused():
     assert info.value.key == "radiuss"
 
 
+@pytest.mark.slow
 def test_outside_either_domain_the_map_is_empty(monkeypatch, tmp_path):
     use_exact_cache(monkeypatch, tmp_path)
     emap = error_map("four-hemispheres", "four-hemispheres-exact", {**PHYS, **TINY}, {c: 1e-8 for c in
@@ -106,6 +107,7 @@ def test_the_error_along_a_trajectory_is_in_noise_sigmas(tmp_path):
 
 
 # ----------------------------------------------------------------- the command
+@pytest.mark.slow
 def test_validate_writes_the_map_and_its_figure(monkeypatch, tmp_path):
     use_exact_cache(monkeypatch, tmp_path)
     out = tmp_path / "out"
@@ -152,6 +154,7 @@ def test_validate_with_an_unwritable_cache_folder_exits_2(monkeypatch, tmp_path)
     assert "ELECTROLOC_CACHE_DIR" in result.output and not out.exists()
 
 
+@pytest.mark.slow
 def test_validate_on_scenarios_maps_each_parameter_set_and_the_trajectories(monkeypatch, tmp_path):
     use_exact_cache(monkeypatch, tmp_path)
     body = ("duration: 2.0\ndt: 0.1\nstate: {d: 2.0, alpha: 0.5}\ninputs: {V: 0.5}\nnoise: {I: 1.0e-8}\n"

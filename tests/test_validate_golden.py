@@ -52,6 +52,7 @@ def validated(tmp_path_factory):
     return out
 
 
+@pytest.mark.slow
 def test_validate_summary_golden(validated, golden):
     summary = pd.read_csv(validated / "summary.csv")
     golden.check(summary, "validate/summary", default=(1e-6, 1e-15))
@@ -64,6 +65,7 @@ def test_validate_summary_golden(validated, golden):
     assert len(summary) == 4
 
 
+@pytest.mark.slow
 def test_validate_error_map_golden(validated, golden):
     emap = pd.read_csv(validated / "error_map-four-hemispheres-vs-four-hemispheres-exact.csv")
     # Every fourth angle: 17 gaps x 10 angles x 3 channels.
