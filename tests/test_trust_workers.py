@@ -152,8 +152,11 @@ def test_a_workers_path_is_the_installed_one_plus_absolute_pythonpath_entries(tm
                                                (eval, ("__import__('sys').flags.safe_path",))], 2))
     assert safe is True
     assert str(explicit) in path
-    assert "" not in path and all(os.path.isabs(p) for p in path)
-    assert not [p for p in path if Path(p).resolve() in (tmp_path.resolve(), (tmp_path / "rel").resolve(),
+    # An editable install's .pth adds a finder's hook marker ("__editable__...__path_hook__"): site-packages' own
+    # entry, not a folder.
+    folders = [p for p in path if not p.endswith("__path_hook__")]
+    assert "" not in path and all(os.path.isabs(p) for p in folders)
+    assert not [p for p in folders if Path(p).resolve() in (tmp_path.resolve(), (tmp_path / "rel").resolve(),
                                                           (tmp_path / "added").resolve())]
 
 
